@@ -1,0 +1,278 @@
+"""Command line: ``lunarhda demo | scan | designate``.
+
+A user mistake prints one line, ``lunarhda: error: ...``, on stderr and exits non-zero
+(2 for bad options, 1 for bad input) with no output written. ``LUNARHDA_DEBUG=1``
+shows the traceback instead.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+from . import __version__
+from .hazards import STRATEGIES, HazardThresholds
+from .lidar import LidarConfig
+from .pipeline import HdaConfig, HdaResult, run_hda, run_hda_points, simulate_single_shot
+from .planes import PlaneFitConfig
+from .terrain import table31_scenario
+from .truth import touchdown_truth
+
+PROG = "lunarhda"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, not usage + message
+        sys.stderr.write(f"{PROG}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _num(kind, lo=None, lo_open=True, hi=None):
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a {'number' if kind is float else 'whole number'}, got {text!r}") from None
+        if kind is float and not np.isfinite(v):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise argparse.ArgumentTypeError(f"must be {'>' if lo_open else '>='} {lo:g}, got {text!r}")
+        if hi is not None and v >= hi:
+            raise argparse.ArgumentTypeError(f"must be < {hi:g}, got {text!r}")
+        return v
+    return parse
+
+
+def _add_hda_options(p):
+    p.add_argument("--strategy", choices=tuple(STRATEGIES), default="ls+dtnr+dtns",
+                   help="cost maps to integrate (thesis section 3.3; default %(default)s)")
+    p.add_argument("--footprint", type=_num(float, 0), default=5.0, metavar="M",
+                   help="lander footprint, m (default %(default)s)")
+    p.add_argument("--slope-tol", type=_num(float, 0, hi=90), default=5.0, metavar="DEG",
+                   help="slope tolerance A_THR, degrees (default %(default)s)")
+    p.add_argument("--roughness-tol", type=_num(float, 0), default=0.3, metavar="M",
+                   help="roughness tolerance R_THR, m (default %(default)s)")
+    p.add_argument("--distance-form", choices=("inverse", "linear"), default="inverse",
+                   help="DTNR/DTNS cost form (default %(default)s)")
+    p.add_argument("--scale", choices=("rousseeuw", "thesis"), default="rousseeuw",
+                   help="LMedS robust scale: Rousseeuw & Leroy, or eq. 9-10 as printed")
+    p.add_argument("--seed", type=_num(int, 0, lo_open=False), default=0,
+                   help="seed of every random draw (default %(default)s)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def _hda_config(a, gsd=None) -> HdaConfig:
+    return HdaConfig(planes=PlaneFitConfig(footprint_m=a.footprint, scale=a.scale),
+                     thresholds=HazardThresholds.from_degrees(a.slope_tol, a.roughness_tol),
+                     strategy=a.strategy, distance_form=a.distance_form, gsd_m=gsd)
+
+
+def _write_maps(stage, res: HdaResult) -> list[str]:
+    from .io import write_geotiff
+
+    dem = res.dem
+    maps = {
+        "dem.tif": dem.z_m,
+        "smooth_planes.tif": res.planes.z_smooth_m,
+        "slope_deg.tif": res.planes.slope_deg,
+        "roughness_m.tif": res.planes.roughness_m,
+        "cost_terrain.tif": res.maps.terrain,
+        "cost_dtnr.tif": res.maps.dtnr,
+        "cost_dtns.tif": res.maps.dtns,
+        "cost_integrated.tif": res.maps.integrated,
+    }
+    for name, values in maps.items():
+        write_geotiff(stage.file(name), dem, values)
+    return list(maps)
+
+
+def _summary(res: HdaResult, extra: str = "") -> str:
+    d = res.designation
+    lines = [f"strategy   {d.strategy}"]
+    if d.ok:
+        lines += [f"target     x = {d.x_m:.3f}  y = {d.y_m:.3f}  z = {d.z_m:.3f}  (cell {d.row}, {d.col})",
+                  f"cost       {d.cost:.4f}   slope {d.slope_deg:.2f} deg   roughness {d.roughness_m:.3f} m"]
+    else:
+        lines.append("status     NO SAFE SITE: every cell is a hazard, unknown, or too close to the map edge")
+    w = d.weights
+    lines.append(f"weights    terrain {w['terrain']:.3f}  dtnr {w['dtnr']:.3f}  dtns {w['dtns']:.3f}")
+    lines.append("grid       %d x %d at %.3f m" % (res.dem.shape[0], res.dem.shape[1], res.dem.cell_size_m))
+    lines.append("time [ms]  " + "  ".join(f"{k} {v:.1f}" for k, v in res.timings_ms.items()))
+    return "\n".join(lines) + extra
+
+
+def cmd_demo(a) -> int:
+    from .io import OutputDir, write_geotiff, write_json, write_npy
+
+    cfg = _hda_config(a)
+    lidar = LidarConfig()
+    t0 = time.perf_counter()
+    sc = table31_scenario(a.seed)
+    scan_, res = simulate_single_shot(sc.dem, lidar, cfg, rng=a.seed + 1)
+    zone = sc.safe_zone
+    comparison = []
+    for name in STRATEGIES:
+        r = res if name == res.config.strategy else res.restrategise(name)
+        d = r.designation
+        row = {"strategy": name, "status": d.status}
+        if d.ok:
+            tt = touchdown_truth(sc.dem, d.x_m, d.y_m, cfg.planes.footprint_m, cfg.thresholds)
+            cx, cy = zone.center_m
+            row.update(x=d.x_m, y=d.y_m, cost=d.cost, inside_safe_zone=bool(zone.contains(d.x_m, d.y_m)),
+                       distance_to_safe_zone_centre_m=float(np.hypot(d.x_m - cx, d.y_m - cy)),
+                       true_slope_deg=tt.slope_deg, true_max_deviation_m=tt.max_deviation_m,
+                       true_safe=tt.safe)
+        comparison.append(row)
+    record = res.to_record()
+    mine = next(c for c in comparison if c["strategy"] == res.config.strategy)
+    record["scenario"] = {"name": sc.name, "seed": a.seed, "description": sc.description,
+                          "safe_zone": list(zone.as_tuple()), "safe_zone_centre": list(zone.center_m),
+                          "inside_safe_zone": mine.get("inside_safe_zone", False),
+                          "true_safe": mine.get("true_safe", False), **sc.params}
+    record["lidar"] = {"altitude_m": lidar.altitude_m, "fov_deg": float(np.rad2deg(lidar.fov_rad)),
+                       "samples": lidar.samples, "range_sigma_m": lidar.range_sigma_m,
+                       "angle_sigma_deg": float(np.rad2deg(lidar.angle_sigma_rad)),
+                       "gsd_m": lidar.gsd_m, "rays_missed": scan_.n_missed}
+    record["strategies"] = comparison
+    with OutputDir(a.out) as stage:
+        files = _write_maps(stage, res)
+        write_geotiff(stage.file("reference_dem.tif"), sc.dem)
+        write_npy(stage.file("points.npy"), scan_.points)
+        files += ["reference_dem.tif", "points.npy"]
+        if not a.no_figures:
+            from .plotting import save_figures
+            files += save_figures(stage.path, res, reference=sc.dem, points=scan_.points, safe_zone=zone)
+        write_json(stage.file("result.json"), record)
+        files.append("result.json")
+    lines = [f"lunarhda demo: thesis Table 3.1 scenario (seed {a.seed}), {time.perf_counter() - t0:.1f} s",
+             _summary(res),
+             f"safe zone  x {zone.x_min:g}..{zone.x_max:g}  y {zone.y_min:g}..{zone.y_max:g}: target "
+             + ("INSIDE" if record["scenario"]["inside_safe_zone"] else "OUTSIDE")
+             + f", true touchdown {'SAFE' if record['scenario']['true_safe'] else 'UNSAFE'}",
+             "all strategies:"]
+    for c in comparison:
+        if c["status"] == "ok":
+            lines.append(f"  {c['strategy']:<13} ({c['x']:6.1f}, {c['y']:6.1f})  "
+                         f"{'inside ' if c['inside_safe_zone'] else 'outside'}  "
+                         f"{c['distance_to_safe_zone_centre_m']:5.1f} m from centre  "
+                         f"true {'safe' if c['true_safe'] else 'UNSAFE'}")
+        else:
+            lines.append(f"  {c['strategy']:<13} no safe site")
+    lines.append(f"wrote {len(files)} files to {os.path.abspath(a.out)}")
+    print("\n".join(lines))
+    return 0
+
+
+def cmd_scan(a) -> int:
+    from .io import read_dem, write_npy
+    from .lidar import scan
+
+    if not a.out.lower().endswith(".npy"):
+        raise ValueError(f"--out must end in .npy, got {a.out!r}")
+    dem = read_dem(a.dem, a.cell_size)
+    cfg = LidarConfig(altitude_m=a.altitude, fov_rad=float(np.deg2rad(a.fov)), samples=a.samples,
+                      range_sigma_m=a.range_noise, angle_sigma_rad=float(np.deg2rad(a.angle_noise)))
+    res = scan(dem, cfg, rng=a.seed)
+    if res.points.shape[0] == 0:
+        raise ValueError("no ray hit the DEM (is the swath off the map?)")
+    out_dir = os.path.dirname(os.path.abspath(a.out))
+    if not os.path.isdir(out_dir):
+        raise ValueError(f"output directory does not exist: {out_dir}")
+    write_npy(a.out, res.points)
+    print(f"scanned {a.dem}: {res.points.shape[0]} points ({res.n_missed} rays missed), "
+          f"GSD {cfg.gsd_m:.3f} m, swath {cfg.swath_m:.1f} m -> {a.out}")
+    return 0
+
+
+def cmd_designate(a) -> int:
+    from .io import DEM_FORMATS, OutputDir, read_dem, read_points, write_json
+
+    ext = os.path.splitext(a.input)[1].lower()
+    cfg = _hda_config(a, gsd=a.gsd)
+    if ext in DEM_FORMATS:
+        dem = read_dem(a.input)
+        kind = "dem"
+        if a.gsd is not None and not np.isclose(a.gsd, dem.cell_size_m):
+            r, c = np.nonzero(np.isfinite(dem.z_m))
+            pts = np.column_stack([dem.x_m[c], dem.y_m[r], dem.z_m[r, c]])
+            res = run_hda_points(pts, cfg, rng=a.seed, crs=dem.crs)
+        else:
+            res = run_hda(dem, cfg, rng=a.seed)
+        dropped = 0
+    else:
+        pc = read_points(a.input)
+        kind = "points"
+        dropped = pc.n_dropped
+        if dropped:
+            print(f"{PROG}: warning: dropped {dropped} rows with NaN or infinite coordinates "
+                  f"from {a.input} ({pc.points.shape[0]} left)", file=sys.stderr)
+        res = run_hda_points(pc.points, cfg, rng=a.seed)
+    record = res.to_record()
+    record["input"] = {"path": os.path.abspath(a.input), "kind": kind, "rows_dropped": dropped}
+    with OutputDir(a.out) as stage:
+        files = _write_maps(stage, res)
+        if not a.no_figures:
+            from .plotting import save_figures
+            files += save_figures(stage.path, res, points=pc.points if kind == "points" else None)
+        write_json(stage.file("result.json"), record)
+        files.append("result.json")
+    print(_summary(res, f"\nwrote {len(files)} files to {os.path.abspath(a.out)}"))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Lidar-based hazard detection and avoidance for planetary landing")
+    p.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    d = sub.add_parser("demo", help="the thesis Table 3.1 scenario end to end")
+    d.add_argument("--out", required=True, help="output directory")
+    _add_hda_options(d)
+    d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("scan", help="simulate a scanning-lidar measurement of a reference DEM")
+    s.add_argument("dem", help="reference DEM: GeoTIFF, or .npy with --cell-size")
+    s.add_argument("--out", required=True, help="points file (.npy, N x 3, m)")
+    s.add_argument("--cell-size", type=_num(float, 0), default=None, metavar="M",
+                   help="cell size of a .npy DEM, m")
+    s.add_argument("--altitude", type=_num(float, 0), default=500.0, metavar="M")
+    s.add_argument("--fov", type=_num(float, 0, hi=120), default=10.0, metavar="DEG")
+    s.add_argument("--samples", type=_num(int, 1), default=100, metavar="N",
+                   help="rays per axis (N x N rays)")
+    s.add_argument("--range-noise", type=_num(float, 0, lo_open=False), default=0.02, metavar="M",
+                   help="range error, 1 sigma")
+    s.add_argument("--angle-noise", type=_num(float, 0, lo_open=False), default=0.0, metavar="DEG",
+                   help="mirror-angle error, 1 sigma")
+    s.add_argument("--seed", type=_num(int, 0, lo_open=False), default=0)
+    s.set_defaults(func=cmd_scan)
+
+    g = sub.add_parser("designate", help="hazard maps and landing point from points or a DEM")
+    g.add_argument("input", help="point cloud (.npy N x 3, .csv x,y,z, .ply) or DEM GeoTIFF")
+    g.add_argument("--out", required=True, help="output directory")
+    g.add_argument("--gsd", type=_num(float, 0), default=None, metavar="M",
+                   help="grid spacing, m (default: mean point spacing, or the DEM's)")
+    _add_hda_options(g)
+    g.set_defaults(func=cmd_designate)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, TypeError, OSError) as exc:
+        if os.environ.get("LUNARHDA_DEBUG"):
+            raise
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in msg:
+            msg = f"{msg}: {exc.filename}"
+        sys.stderr.write(f"{PROG}: error: {msg}\n")
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,96 @@
+"""Landing-point designation: the minimum of the integrated cost over eligible cells.
+
+A cell is eligible when it was fitted, is neither a rock nor a slant, every cell under
+its footprint is known and inside the map. When none is, the answer is
+``status="no_safe_site"`` with no target: the tool never picks a hazard because it
+had to pick something.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from .hazards import HazardMaps
+from .planes import SmoothPlanes
+from .terrain import Dem
+
+__all__ = ["Designation", "eligible_cells", "designate"]
+
+
+@dataclass(frozen=True)
+class Designation:
+    """The designated landing point.
+
+    Attributes
+    ----------
+    status : {"ok", "no_safe_site"}
+    strategy : str
+    x_m, y_m, z_m : float or None
+        Target in the input's frame (z = smooth-plane elevation at the cell).
+    row, col : int or None
+        Cell of the uniform DEM.
+    cost : float or None
+        Integrated cost there.
+    slope_deg, roughness_m : float or None
+    weights : dict
+        MapCost weights of eq. 17.
+    n_eligible : int
+        Cells that could have been chosen.
+    """
+
+    status: str
+    strategy: str
+    x_m: float | None
+    y_m: float | None
+    z_m: float | None
+    row: int | None
+    col: int | None
+    cost: float | None
+    slope_deg: float | None
+    roughness_m: float | None
+    weights: dict = field(default_factory=dict)
+    n_eligible: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def eligible_cells(planes: SmoothPlanes, maps: HazardMaps, *,
+                   clear_footprint: bool = False) -> np.ndarray:
+    """Boolean map of the cells a lander may be sent to.
+
+    With ``clear_footprint`` no rock or slant may lie under the footprint either
+    (stricter than the thesis, which lets the distance costs keep the lander away).
+    """
+    rows, cols = planes.status.shape
+    hw = planes.half_width
+    inside = np.zeros((rows, cols), bool)
+    inside[hw:rows - hw, hw:cols - hw] = True
+    size = 2 * hw + 1
+    unknown_near = ndimage.maximum_filter(maps.unknown, size=size, mode="constant", cval=True)
+    ok = inside & planes.fitted & ~maps.rocks & ~maps.slants & ~unknown_near
+    if clear_footprint:
+        ok &= ~ndimage.maximum_filter(maps.rocks | maps.slants, size=size, mode="constant", cval=True)
+    return ok
+
+
+def designate(dem: Dem, planes: SmoothPlanes, maps: HazardMaps, *,
+              clear_footprint: bool = False) -> Designation:
+    """Pick the eligible cell of least integrated cost (first in row-major order on ties)."""
+    ok = eligible_cells(planes, maps, clear_footprint=clear_footprint)
+    n_ok = int(ok.sum())
+    if n_ok == 0:
+        return Designation("no_safe_site", maps.strategy.name, None, None, None, None, None,
+                           None, None, None, dict(maps.weights), 0)
+    cost = np.where(ok, maps.integrated, np.inf)
+    idx = int(np.argmin(cost))
+    r, c = divmod(idx, cost.shape[1])
+    x = dem.origin_m[0] + c * dem.cell_size_m
+    y = dem.origin_m[1] + r * dem.cell_size_m
+    return Designation("ok", maps.strategy.name, float(x), float(y),
+                       float(planes.z_smooth_m[r, c]), r, c, float(maps.integrated[r, c]),
+                       float(np.rad2deg(planes.slope_rad[r, c])), float(planes.roughness_m[r, c]),
+                       dict(maps.weights), n_ok)

@@ -1,0 +1,220 @@
+"""Hazard cost maps (thesis sections 2.4-2.6, eq. 14-18).
+
+* Terrain cost (eq. 14): 1 where slope or roughness exceeds its tolerance, otherwise
+  ``(R * A) / (R_thr * A_thr)``. An unknown cell costs 1.
+* Rocks are cells with ``R > R_thr``, slants cells with ``A > A_thr`` (section 2.5);
+  unknown cells count as both: no measurement is never evidence of safety.
+* DTNR / DTNS (eq. 15): the Euclidean distance in metres from each cell to the nearest
+  rock / slant (``scipy.ndimage.distance_transform_edt`` with ``sampling = s``). The
+  map's border ring counts as a hazard, so the edge costs 1, as the thesis says ("there
+  is no clear information whether slants or rocks exist outside the map").
+* The thesis asks for a cost "inversely proportional to distance ... normalised" and
+  gives no formula. ``distance_form="inverse"`` (default) is literally that, clipped to
+  one: ``C = min(1, d0 / I)`` with ``d0`` the footprint radius, so a cell whose
+  footprint reaches a hazard costs 1 and the cost halves each time the distance
+  doubles. ``distance_form="linear"`` is the other common reading,
+  ``C = 1 - I / max(I)``.
+* Weights (eq. 16-17): ``w_k = MapCost_k / sum_k MapCost_k`` with ``MapCost_k`` the
+  sum of map ``k`` over all cells; integrated cost (eq. 18): ``sum_k w_k C_k``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from ._validate import in_range, one_of, positive
+
+__all__ = ["HazardThresholds", "Strategy", "STRATEGIES", "get_strategy", "HazardMaps",
+           "terrain_cost", "distance_to_nearest", "distance_cost", "map_weights",
+           "hazard_maps", "DISTANCE_FORMS", "TERRAIN_FORMS"]
+
+DISTANCE_FORMS = ("inverse", "linear")
+TERRAIN_FORMS = ("product", "max")
+
+
+@dataclass(frozen=True)
+class HazardThresholds:
+    """Tolerances ``A_THR`` and ``R_THR`` (Table 3.1: 5 deg, 0.3 m)."""
+
+    slope_rad: float = float(np.deg2rad(5.0))
+    roughness_m: float = 0.3
+
+    def __post_init__(self):
+        in_range("slope_rad", self.slope_rad, 0.0, np.pi / 2, lo_open=True, hi_open=True)
+        positive("roughness_m", self.roughness_m)
+
+    @classmethod
+    def from_degrees(cls, slope_deg: float, roughness_m: float) -> "HazardThresholds":
+        in_range("slope_deg", slope_deg, 0.0, 90.0, lo_open=True, hi_open=True)
+        return cls(float(np.deg2rad(slope_deg)), roughness_m)
+
+    @property
+    def slope_deg(self) -> float:
+        return float(np.rad2deg(self.slope_rad))
+
+
+@dataclass(frozen=True)
+class Strategy:
+    """A designation strategy of section 3.3: which cost maps are integrated."""
+
+    name: str
+    maps: tuple[str, ...]
+
+
+STRATEGIES = {
+    "ls": Strategy("ls", ("terrain",)),
+    "ls+dtnr": Strategy("ls+dtnr", ("terrain", "dtnr")),
+    "ls+dtns": Strategy("ls+dtns", ("terrain", "dtns")),
+    "ls+dtnr+dtns": Strategy("ls+dtnr+dtns", ("terrain", "dtnr", "dtns")),
+}
+
+
+def get_strategy(name) -> Strategy:
+    """The strategy called ``name``; unknown names raise ``ValueError``."""
+    if isinstance(name, Strategy):
+        return name
+    return STRATEGIES[one_of("strategy", name, tuple(STRATEGIES))]
+
+
+def terrain_cost(slope_rad: np.ndarray, roughness_m: np.ndarray,
+                 thresholds: HazardThresholds, form: str = "product") -> np.ndarray:
+    """Eq. 14 (``form="product"``); ``"max"`` uses ``max(A/A_thr, R/R_thr)`` instead.
+
+    The product form gives zero cost to a perfectly smooth cell at any slope below the
+    tolerance; ``"max"`` does not, which many users will prefer. NaN inputs cost 1.
+
+    Returns
+    -------
+    (rows, cols) float array in [0, 1]
+    """
+    one_of("terrain cost form", form, TERRAIN_FORMS)
+    A = np.asarray(slope_rad, dtype=float)
+    R = np.asarray(roughness_m, dtype=float)
+    a = A / thresholds.slope_rad
+    r = R / thresholds.roughness_m
+    with np.errstate(invalid="ignore"):
+        base = a * r if form == "product" else np.maximum(a, r)
+        hazard = ~(np.isfinite(A) & np.isfinite(R)) | (A > thresholds.slope_rad) \
+            | (R > thresholds.roughness_m)
+    return np.where(hazard, 1.0, np.clip(base, 0.0, 1.0))
+
+
+def distance_to_nearest(hazard: np.ndarray, cell_size_m: float, *,
+                        edge_is_hazard: bool = True) -> np.ndarray:
+    """Eq. 15: Euclidean distance (m) from each cell to the nearest hazard cell.
+
+    With ``edge_is_hazard`` the border ring counts as hazard (section 2.5). Where the
+    map holds no hazard at all the distance is ``inf``.
+    """
+    s = positive("cell_size_m", cell_size_m)
+    h = np.asarray(hazard, dtype=bool).copy()
+    if h.ndim != 2:
+        raise ValueError(f"hazard must be 2-D, got shape {h.shape}")
+    if edge_is_hazard:
+        h[0, :] = h[-1, :] = True
+        h[:, 0] = h[:, -1] = True
+    if not h.any():
+        return np.full(h.shape, np.inf)
+    return ndimage.distance_transform_edt(~h, sampling=s)
+
+
+def distance_cost(distance_m: np.ndarray, form: str = "inverse", d0_m: float = 1.0) -> np.ndarray:
+    """Cost in [0, 1] decreasing with distance to the nearest hazard (see module doc)."""
+    one_of("distance cost form", form, DISTANCE_FORMS)
+    d = np.asarray(distance_m, dtype=float)
+    if form == "inverse":
+        d0 = positive("d0_m", d0_m)
+        with np.errstate(divide="ignore"):
+            return np.minimum(1.0, d0 / d)
+    finite = d[np.isfinite(d)]
+    dmax = finite.max() if finite.size else 0.0
+    if not dmax > 0:
+        return np.where(np.isfinite(d), 1.0, 0.0)
+    return np.clip(1.0 - d / dmax, 0.0, 1.0)
+
+
+def map_weights(maps: dict[str, np.ndarray]) -> dict[str, float]:
+    """Eq. 16-17: each map's share of the summed cost of all maps."""
+    totals = {k: float(np.sum(v)) for k, v in maps.items()}
+    grand = sum(totals.values())
+    if not grand > 0:
+        return {k: 1.0 / len(maps) for k in maps}
+    return {k: t / grand for k, t in totals.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class HazardMaps:
+    """All cost maps of one frame ((rows, cols) arrays).
+
+    Attributes
+    ----------
+    terrain, dtnr, dtns : float arrays in [0, 1]
+    integrated : float array
+        Eq. 18 for ``strategy``.
+    rocks, slants, unknown : bool arrays
+    distance_rock_m, distance_slant_m : float arrays, m
+    weights : dict
+        ``{"terrain": w, "dtnr": w, "dtns": w}``; maps not in the strategy weigh 0.
+    strategy : Strategy
+    """
+
+    terrain: np.ndarray
+    dtnr: np.ndarray
+    dtns: np.ndarray
+    integrated: np.ndarray
+    rocks: np.ndarray
+    slants: np.ndarray
+    unknown: np.ndarray
+    distance_rock_m: np.ndarray
+    distance_slant_m: np.ndarray
+    weights: dict
+    strategy: Strategy
+
+
+def hazard_maps(slope_rad: np.ndarray, roughness_m: np.ndarray, cell_size_m: float,
+                thresholds: HazardThresholds = HazardThresholds(),
+                strategy="ls+dtnr+dtns", *, distance_form: str = "inverse",
+                distance_scale_m: float = 2.5, terrain_form: str = "product") -> HazardMaps:
+    """Terrain, DTNR, DTNS and integrated cost maps from slope and roughness.
+
+    Parameters
+    ----------
+    slope_rad, roughness_m : (rows, cols) float arrays (NaN = unknown)
+    cell_size_m : float
+    thresholds : HazardThresholds
+    strategy : str or Strategy
+        ``"ls"``, ``"ls+dtnr"``, ``"ls+dtns"`` or ``"ls+dtnr+dtns"``.
+    distance_form : {"inverse", "linear"}
+    distance_scale_m : float
+        ``d0`` of the inverse form (default 2.5 m, the radius of the 5 m footprint).
+    terrain_form : {"product", "max"}
+
+    Returns
+    -------
+    HazardMaps
+    """
+    strat = get_strategy(strategy)
+    if not isinstance(thresholds, HazardThresholds):
+        raise TypeError(f"thresholds must be HazardThresholds, got {type(thresholds).__name__}")
+    A = np.asarray(slope_rad, dtype=float)
+    R = np.asarray(roughness_m, dtype=float)
+    if A.shape != R.shape or A.ndim != 2:
+        raise ValueError(f"slope and roughness must be 2-D of one shape, got {A.shape} and {R.shape}")
+    one_of("distance cost form", distance_form, DISTANCE_FORMS)
+    unknown = ~(np.isfinite(A) & np.isfinite(R))
+    with np.errstate(invalid="ignore"):
+        rocks = unknown | (R > thresholds.roughness_m)
+        slants = unknown | (A > thresholds.slope_rad)
+    C_t = terrain_cost(A, R, thresholds, terrain_form)
+    d_r = distance_to_nearest(rocks, cell_size_m)
+    d_s = distance_to_nearest(slants, cell_size_m)
+    C_r = distance_cost(d_r, distance_form, distance_scale_m)
+    C_s = distance_cost(d_s, distance_form, distance_scale_m)
+    all_maps = {"terrain": C_t, "dtnr": C_r, "dtns": C_s}
+    used = {k: all_maps[k] for k in strat.maps}
+    w = map_weights(used)
+    integrated = sum(w[k] * used[k] for k in used)
+    weights = {k: float(w.get(k, 0.0)) for k in all_maps}
+    return HazardMaps(C_t, C_r, C_s, integrated, rocks, slants, unknown, d_r, d_s, weights, strat)

@@ -1,0 +1,180 @@
+"""Scanning-lidar model (thesis section 3.1, eq. 19-20, Table 3.1).
+
+A 2-axis gimbaled scanner at altitude ``L`` looks down at the terrain. The field of
+view is cut into an ``n x n`` grid of mirror angles ``(theta, phi)``; each ray has
+direction (eq. 20, z up, so the ray points to -z)::
+
+    b = [L tan(theta), L tan(phi), -L] / || . ||
+
+The true ray uses the nominal angles plus Gaussian mirror-angle error; it is traced
+against the reference DEM (``core.raytrace``); the measured range is the true range
+plus Gaussian range error. The points are then computed the way the lander would:
+from the *nominal* angles and the *measured* range, in the terrain frame.
+
+Angles are sampled at cell centres, ``theta_i = -f/2 + (i + 1/2) f / n``, so that the
+footprint spacing matches the ground sample distance ``s = 2 L tan(f/2) / n`` of eq. 1.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import as_rng, in_range, non_negative, positive, positive_int
+from .core.raytrace import raytrace_bilinear
+from .terrain import Dem
+
+__all__ = ["LidarConfig", "LidarScan", "scan", "scan_directions", "gsd_from_fov"]
+
+
+def gsd_from_fov(altitude_m: float, fov_rad: float, samples: int) -> float:
+    """Ground sample distance of eq. 1: ``s = h / n`` with ``h = 2 L tan(f / 2)``."""
+    L = positive("altitude_m", altitude_m)
+    f = in_range("fov_rad", fov_rad, 0.0, np.pi, lo_open=True, hi_open=True)
+    n = positive_int("samples", samples, 2)
+    return 2.0 * L * np.tan(0.5 * f) / n
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """Scanning lidar of Table 3.1 by default.
+
+    Parameters
+    ----------
+    altitude_m : float
+        Height of the sensor above the terrain's mean elevation (500 m).
+    fov_rad : float
+        Full field of view, square (10 deg).
+    samples : int
+        Rays per axis, ``n`` (100, so 100 x 100 rays).
+    range_sigma_m : float
+        Range error, 1 sigma (0.02 m).
+    angle_sigma_rad : float
+        Mirror-angle error per axis, 1 sigma (none).
+    nadir_xy_m : (float, float) or None
+        Ground point under the sensor; None = the DEM's centre.
+    """
+
+    altitude_m: float = 500.0
+    fov_rad: float = float(np.deg2rad(10.0))
+    samples: int = 100
+    range_sigma_m: float = 0.02
+    angle_sigma_rad: float = 0.0
+    nadir_xy_m: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        positive("altitude_m", self.altitude_m)
+        in_range("fov_rad", self.fov_rad, 0.0, np.deg2rad(120.0), lo_open=True)
+        positive_int("samples", self.samples, 2)
+        non_negative("range_sigma_m", self.range_sigma_m)
+        non_negative("angle_sigma_rad", self.angle_sigma_rad)
+        if self.nadir_xy_m is not None:
+            x, y = (float(v) for v in self.nadir_xy_m)
+            if not (np.isfinite(x) and np.isfinite(y)):
+                raise ValueError(f"nadir_xy_m must be finite, got {self.nadir_xy_m!r}")
+
+    @property
+    def gsd_m(self) -> float:
+        """Ground sample distance of eq. 1 (0.875 m for Table 3.1)."""
+        return gsd_from_fov(self.altitude_m, self.fov_rad, self.samples)
+
+    @property
+    def swath_m(self) -> float:
+        """Horizontal size ``h = 2 L tan(f/2)`` of the scanned area (87.5 m)."""
+        return 2.0 * self.altitude_m * np.tan(0.5 * self.fov_rad)
+
+
+@dataclass(frozen=True, eq=False)
+class LidarScan:
+    """One scan.
+
+    Attributes
+    ----------
+    points : (N, 3) float array, m
+        Measured points (terrain frame, z up) of the rays that hit.
+    sensor_m : (3,) float array, m
+        Sensor position.
+    nadir_xy_m : (float, float)
+        Ground point under the sensor (the centre of the eq. 2 grid).
+    hit : (n, n) bool array
+        Which rays returned (row = phi index, column = theta index).
+    true_points : (N, 3) float array, m
+        The true reflection points of the same rays (for evaluation).
+    config : LidarConfig
+    """
+
+    points: np.ndarray
+    sensor_m: np.ndarray
+    nadir_xy_m: tuple[float, float]
+    hit: np.ndarray
+    true_points: np.ndarray
+    config: LidarConfig
+
+    @property
+    def n_missed(self) -> int:
+        return int((~self.hit).sum())
+
+
+def scan_directions(theta_rad: np.ndarray, phi_rad: np.ndarray) -> np.ndarray:
+    """Unit ray directions of eq. 20 (z up, pointing down) for angle arrays of one shape.
+
+    Returns
+    -------
+    (..., 3) float array
+    """
+    tx = np.tan(theta_rad)
+    ty = np.tan(phi_rad)
+    b = np.stack([tx, ty, -np.ones_like(tx)], axis=-1)
+    return b / np.linalg.norm(b, axis=-1, keepdims=True)
+
+
+def scan(dem: Dem, config: LidarConfig = LidarConfig(), rng=None) -> LidarScan:
+    """Simulate one lidar scan of a reference DEM.
+
+    Parameters
+    ----------
+    dem : Dem
+        Reference terrain (the truth).
+    config : LidarConfig
+    rng : Generator, int or None
+        Source of the range and mirror-angle errors.
+
+    Returns
+    -------
+    LidarScan
+    """
+    if not isinstance(dem, Dem):
+        raise TypeError(f"dem must be a lunarhda Dem, got {type(dem).__name__}")
+    if not isinstance(config, LidarConfig):
+        raise TypeError(f"config must be a LidarConfig, got {type(config).__name__}")
+    rng = as_rng(rng)
+    z = dem.z_m
+    finite = np.isfinite(z)
+    if not finite.any():
+        raise ValueError("dem has no finite elevation")
+    z_min = float(z[finite].min())
+    z_max = float(z[finite].max())
+    nadir = dem.center_m if config.nadir_xy_m is None else tuple(map(float, config.nadir_xy_m))
+    sensor = np.array([nadir[0], nadir[1], float(z[finite].mean()) + config.altitude_m])
+
+    n = config.samples
+    f = config.fov_rad
+    ang = -0.5 * f + (np.arange(n) + 0.5) * f / n
+    theta, phi = np.meshgrid(ang, ang)           # row = phi (y), column = theta (x)
+    b_nom = scan_directions(theta, phi).reshape(-1, 3)
+    if config.angle_sigma_rad > 0:
+        theta_t = theta + rng.normal(0.0, config.angle_sigma_rad, theta.shape)
+        phi_t = phi + rng.normal(0.0, config.angle_sigma_rad, phi.shape)
+        b_true = scan_directions(theta_t, phi_t).reshape(-1, 3)
+    else:
+        b_true = b_nom
+    origins = np.broadcast_to(sensor, b_true.shape)
+    t = raytrace_bilinear(z, dem.origin_m[0], dem.origin_m[1], dem.cell_size_m,
+                          z_min, z_max, np.ascontiguousarray(origins),
+                          np.ascontiguousarray(b_true), 1e-6)
+    hit = np.isfinite(t)
+    rho = t[hit] + rng.normal(0.0, config.range_sigma_m, int(hit.sum())) \
+        if config.range_sigma_m > 0 else t[hit]
+    points = sensor + rho[:, None] * b_nom[hit]
+    true_points = sensor + t[hit, None] * b_true[hit]
+    return LidarScan(points, sensor, nadir, hit.reshape(n, n), true_points, config)

@@ -1,0 +1,325 @@
+"""Smooth planes by LMedS: slope and roughness (thesis section 2.3, eq. 5-13).
+
+For every cell, the known cells of a lander-footprint window are the points
+``x_i = (dc * s, dr * s, Z - Z_centre)`` (local coordinates: the fit is exactly
+invariant to shifting x, y or z). LMedS draws ``t`` random triples (eq. 8), takes the
+plane through each (eq. 5-6), scores it by the median squared residual (eq. 7) and
+keeps the best; the robust scale then separates inliers from outliers (eq. 9-10), and
+an orthogonal least-squares plane is refitted on the inliers. Slope is the angle
+between that plane's normal and the gravity vector (eq. 12); roughness is
+``|Z - Z_s|`` at the cell (eq. 13).
+
+Where this departs from the thesis, and why
+-------------------------------------------
+* eq. 7 squares ``n . x + d`` with the un-normalised cross product ``n`` of eq. 6, so a
+  triple spanning a large triangle scores worse than a small one on the same plane.
+  We normalise ``n``: the residual is the orthogonal distance.
+* eq. 9 reads ``sigma = 1.4826 (1 + 5/(t - 3)) r_median`` with ``t`` the number of
+  trials and ``r_median`` the median *squared* residual; eq. 10 compares a squared
+  residual with ``sigma``. The standard robust scale (Rousseeuw & Leroy, *Robust
+  Regression and Outlier Detection*, Wiley 1987, eq. 1.3 of ch. 5) is
+  ``s0 = 1.4826 (1 + 5/(n - p)) sqrt(med r_i^2)`` with ``n`` points and ``p = 3``
+  parameters, and a point is an outlier when ``|r_i| > 2.5 s0``. That is the default
+  (``scale="rousseeuw"``, ``cutoff=2.5``); ``scale="thesis"`` keeps the printed form.
+* The median is Rousseeuw's order statistic ``h = floor(n/2) + 1`` (1-based) over all
+  window points; the thesis leaves out the three that define the plane, which only
+  shifts the order statistic by one or two.
+* Triples whose horizontal projection is collinear (common on a regular grid) define a
+  vertical plane; they are skipped and another triple is drawn, up to ``max_draws``.
+  A cell with no valid triple is marked ``DEGENERATE``, not an error.
+
+The random triples come from counter-based draws keyed once from ``rng``
+(``core.rng``): results do not depend on the number of threads, and
+``fit_planes_reference`` (a per-cell Python loop, the tests' oracle) draws the very
+same triples.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import as_rng, in_range, one_of, positive, positive_int
+from .core import lmeds as _k
+from .core.rng import cell_stream, distinct_triple
+from .terrain import Dem
+
+__all__ = ["PlaneFitConfig", "SmoothPlanes", "n_trials_for", "footprint_offsets",
+           "fit_planes", "fit_planes_reference", "STATUS"]
+
+STATUS = {"ok": _k.OK, "unknown_centre": _k.UNKNOWN_CENTRE,
+          "too_few_points": _k.TOO_FEW_POINTS, "degenerate": _k.DEGENERATE}
+_SCALES = {"rousseeuw": _k.SCALE_ROUSSEEUW, "thesis": _k.SCALE_THESIS}
+_ROUGH = {"cell": _k.ROUGH_CELL, "footprint_max": _k.ROUGH_MAX}
+_SHAPES = ("square", "disk")
+
+
+def n_trials_for(p_success: float, outlier_fraction: float) -> int:
+    """Number of random triples of eq. 8.
+
+    ``t = ceil(ln(1 - P) / ln(1 - (1 - o)^3))``: with ``t`` triples, at least one is
+    outlier-free with probability ``P``. Table 3.1 (P = 0.99, o = 0.1) gives
+    ``ln 0.01 / ln 0.271 = 3.53``, so ``t = 4``.
+    """
+    P = in_range("p_success", p_success, 0.0, 1.0, lo_open=True, hi_open=True)
+    o = in_range("outlier_fraction", outlier_fraction, 0.0, 1.0, hi_open=True)
+    good = (1.0 - o) ** 3
+    if good >= 1.0:
+        return 1
+    return max(1, int(math.ceil(math.log(1.0 - P) / math.log(1.0 - good))))
+
+
+@dataclass(frozen=True)
+class PlaneFitConfig:
+    """LMedS smooth-plane settings (Table 3.1 defaults).
+
+    Parameters
+    ----------
+    footprint_m : float
+        Lander footprint (5 m): the side of the square window, or the disk's diameter.
+    p_success : float
+        ``P`` of eq. 8 (0.99).
+    outlier_fraction : float
+        ``o`` of eq. 8, the expected rock fraction (0.1).
+    n_trials : int or None
+        Override of eq. 8's ``t``.
+    scale : {"rousseeuw", "thesis"}
+        Robust-scale form (see the module docstring).
+    cutoff : float
+        Inlier cut-off in robust standard deviations (2.5; Rousseeuw form only).
+    min_points : int or None
+        Fewest known cells for a fit; None = half the full window (at least 4).
+    footprint_shape : {"square", "disk"}
+    roughness : {"cell", "footprint_max"}
+        ``"cell"`` is eq. 13; ``"footprint_max"`` takes the largest ``|Z - Z_s|`` under
+        the footprint (the usual definition in Johnson et al. 2002).
+    gravity : (3,) floats
+        ``n_g`` of eq. 12 (default straight down).
+    max_draws_factor : int
+        Triples drawn at most per cell, as a multiple of ``t``.
+    """
+
+    footprint_m: float = 5.0
+    p_success: float = 0.99
+    outlier_fraction: float = 0.1
+    n_trials: int | None = None
+    scale: str = "rousseeuw"
+    cutoff: float = 2.5
+    min_points: int | None = None
+    footprint_shape: str = "square"
+    roughness: str = "cell"
+    gravity: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    max_draws_factor: int = 10
+
+    def __post_init__(self):
+        positive("footprint_m", self.footprint_m)
+        t = self.trials
+        one_of("scale", self.scale, tuple(_SCALES))
+        if self.scale == "thesis" and t <= 3:
+            raise ValueError(f"scale='thesis' divides by t - 3 (eq. 9), so n_trials must be > 3, got {t}")
+        positive("cutoff", self.cutoff)
+        if self.min_points is not None:
+            positive_int("min_points", self.min_points, 4)
+        one_of("footprint_shape", self.footprint_shape, _SHAPES)
+        one_of("roughness", self.roughness, tuple(_ROUGH))
+        g = np.asarray(self.gravity, dtype=float)
+        if g.shape != (3,) or not np.isfinite(g).all() or not np.linalg.norm(g) > 0:
+            raise ValueError(f"gravity must be a non-zero finite 3-vector, got {self.gravity!r}")
+        positive_int("max_draws_factor", self.max_draws_factor, 1)
+
+    @property
+    def trials(self) -> int:
+        if self.n_trials is not None:
+            return positive_int("n_trials", self.n_trials, 1)
+        return n_trials_for(self.p_success, self.outlier_fraction)
+
+
+def footprint_offsets(footprint_m: float, cell_size_m: float, shape: str = "square"):
+    """Row and column offsets of the cells under the lander footprint.
+
+    The half-width in cells is ``ceil(footprint / (2 s))`` so that the window covers
+    the footprint (conservative: 5 m at 0.875 m gives 7 x 7 cells, 6.1 m).
+
+    Returns
+    -------
+    off_r, off_c : (K,) int64 arrays
+    half_width : int
+    """
+    fp = positive("footprint_m", footprint_m)
+    s = positive("cell_size_m", cell_size_m)
+    one_of("footprint_shape", shape, _SHAPES)
+    hw = max(1, int(math.ceil(0.5 * fp / s - 1e-9)))
+    rr, cc = np.mgrid[-hw:hw + 1, -hw:hw + 1]
+    if shape == "disk":
+        keep = (rr * s) ** 2 + (cc * s) ** 2 <= (hw * s) ** 2 + 1e-9
+        rr, cc = rr[keep], cc[keep]
+    return np.ascontiguousarray(rr.ravel(), np.int64), np.ascontiguousarray(cc.ravel(), np.int64), hw
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothPlanes:
+    """Per-cell smooth planes and the terrain parameters (all (rows, cols)).
+
+    Attributes
+    ----------
+    normal : (rows, cols, 3) float array
+        Unit plane normal, oriented up (z >= 0); NaN where not fitted.
+    z_smooth_m : float array, m
+        Smooth-plane elevation at the cell (eq. 11).
+    slope_rad : float array, rad
+        Eq. 12; NaN where not fitted.
+    roughness_m : float array, m
+        Eq. 13 (or the footprint maximum); NaN where not fitted.
+    n_points, n_inliers : int32 arrays
+    status : int8 array
+        Codes of ``STATUS``.
+    half_width : int
+        Footprint half-width in cells.
+    cell_size_m : float
+    n_trials : int
+    """
+
+    normal: np.ndarray
+    z_smooth_m: np.ndarray
+    slope_rad: np.ndarray
+    roughness_m: np.ndarray
+    n_points: np.ndarray
+    n_inliers: np.ndarray
+    status: np.ndarray
+    half_width: int
+    cell_size_m: float
+    n_trials: int
+
+    @property
+    def slope_deg(self) -> np.ndarray:
+        return np.rad2deg(self.slope_rad)
+
+    @property
+    def fitted(self) -> np.ndarray:
+        return self.status == _k.OK
+
+
+def _prepare(dem, config, rng):
+    if not isinstance(dem, Dem):
+        raise TypeError(f"dem must be a lunarhda Dem, got {type(dem).__name__}")
+    if not isinstance(config, PlaneFitConfig):
+        raise TypeError(f"config must be a PlaneFitConfig, got {type(config).__name__}")
+    off_r, off_c, hw = footprint_offsets(config.footprint_m, dem.cell_size_m, config.footprint_shape)
+    rows, cols = dem.shape
+    if 2 * hw + 1 > min(rows, cols):
+        raise ValueError(f"footprint_m {config.footprint_m:g} m spans {2 * hw + 1} cells at "
+                         f"{dem.cell_size_m:g} m, larger than the {rows} x {cols} map")
+    min_points = config.min_points if config.min_points is not None else max(4, off_r.size // 2)
+    key = int(as_rng(rng).integers(0, 2 ** 32))
+    g = np.asarray(config.gravity, dtype=float)
+    return off_r, off_c, hw, min_points, key, g / np.linalg.norm(g)
+
+
+def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None) -> SmoothPlanes:
+    """LMedS smooth plane, slope and roughness for every cell (numba kernel).
+
+    Parameters
+    ----------
+    dem : Dem
+        Uniform DEM (NaN = unknown).
+    config : PlaneFitConfig
+    rng : Generator, int or None
+        One 32-bit key is drawn from it; it fixes every triple.
+
+    Returns
+    -------
+    SmoothPlanes
+    """
+    off_r, off_c, hw, min_points, key, g = _prepare(dem, config, rng)
+    t = config.trials
+    out = _k.lmeds_grid(dem.z_m, dem.cell_size_m, off_r, off_c, t, t * config.max_draws_factor,
+                        key, _SCALES[config.scale], float(config.cutoff), min_points, g,
+                        _ROUGH[config.roughness])
+    return SmoothPlanes(*out, half_width=hw, cell_size_m=dem.cell_size_m, n_trials=t)
+
+
+def fit_planes_reference(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(),
+                         rng=None) -> SmoothPlanes:
+    """The same fit, written as a plain per-cell loop with NumPy (slow; the oracle).
+
+    Independent of the kernel except for the triple draws, which must be the same for
+    a cell-by-cell comparison: ``np.cross`` planes, ``np.partition`` order statistic,
+    ``np.linalg.eigh`` refit.
+    """
+    off_r, off_c, hw, min_points, key, g = _prepare(dem, config, rng)
+    t = config.trials
+    max_draws = t * config.max_draws_factor
+    Z = dem.z_m
+    s = dem.cell_size_m
+    rows, cols = Z.shape
+    normal = np.full((rows, cols, 3), np.nan)
+    z_s = np.full((rows, cols), np.nan)
+    slope = np.full((rows, cols), np.nan)
+    rough = np.full((rows, cols), np.nan)
+    n_pts = np.zeros((rows, cols), np.int32)
+    n_in = np.zeros((rows, cols), np.int32)
+    status = np.zeros((rows, cols), np.int8)
+    for r in range(rows):
+        for c in range(cols):
+            if not np.isfinite(Z[r, c]):
+                status[r, c] = _k.UNKNOWN_CENTRE
+                continue
+            rr, cc = r + off_r, c + off_c
+            inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+            rr, cc, orr, occ = rr[inside], cc[inside], off_r[inside], off_c[inside]
+            zz = Z[rr, cc]
+            known = np.isfinite(zz)
+            P = np.column_stack([occ[known] * s, orr[known] * s, zz[known] - Z[r, c]])
+            n = P.shape[0]
+            n_pts[r, c] = n
+            if n < min_points:
+                status[r, c] = _k.TOO_FEW_POINTS
+                continue
+            state = cell_stream(key, r * cols + c)
+            best = None
+            good = 0
+            draw = 0
+            while good < t and draw < max_draws:
+                ia, ib, ic = distinct_triple(state, draw, n)
+                draw += 1
+                u, v = P[ib] - P[ia], P[ic] - P[ia]
+                nv = np.cross(u, v)
+                if abs(nv[2]) <= 1e-9 * np.linalg.norm(u[:2]) * np.linalg.norm(v[:2]):
+                    continue
+                nv = nv / np.linalg.norm(nv)
+                d = -nv @ P[ia]
+                med = np.partition((P @ nv + d) ** 2, n // 2)[n // 2]
+                good += 1
+                if best is None or med < best[0]:
+                    best = (med, nv, d)
+            if best is None:
+                status[r, c] = _k.DEGENERATE
+                continue
+            med, nv, d = best
+            if config.scale == "thesis":
+                thr2 = 1.4826 * (1.0 + 5.0 / (t - 3)) * med
+            else:
+                thr2 = (config.cutoff * 1.4826 * (1.0 + 5.0 / (n - 3)) * np.sqrt(med)) ** 2
+            thr2 = max(thr2, 1e-18)
+            inl = (P @ nv + d) ** 2 <= thr2
+            n_in[r, c] = int(inl.sum())
+            if inl.sum() >= 3:
+                Q = P[inl]
+                cen = Q.mean(axis=0)
+                w, V = np.linalg.eigh((Q - cen).T @ (Q - cen))
+                # a simple smallest eigenvalue defines the plane; a repeated one does not
+                if w[1] - w[0] > 1e-10 * max(w[2], 1e-300) and abs(V[2, 0]) > 1e-12:
+                    nv = V[:, 0]
+                    d = -nv @ cen
+            if nv[2] < 0:
+                nv, d = -nv, -d
+            normal[r, c] = nv
+            slope[r, c] = np.arccos(min(1.0, abs(nv @ g)))
+            zloc = -d / nv[2]
+            z_s[r, c] = Z[r, c] + zloc
+            if config.roughness == "footprint_max":
+                rough[r, c] = np.max(np.abs(P[:, 2] + (P[:, :2] @ nv[:2] + d) / nv[2]))
+            else:
+                rough[r, c] = abs(zloc)
+    return SmoothPlanes(normal, z_s, slope, rough, n_pts, n_in, status, hw, s, t)
