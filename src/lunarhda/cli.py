@@ -16,7 +16,7 @@ import numpy as np
 from . import __version__
 from .hazards import STRATEGIES, HazardThresholds
 from .lidar import LidarConfig
-from .pipeline import HdaConfig, HdaResult, run_hda, run_hda_points, simulate_single_shot
+from .pipeline import MIN_POINTS, HdaConfig, HdaResult, run_hda, run_hda_points, simulate_single_shot
 from .planes import PlaneFitConfig
 from .terrain import table31_scenario
 from .truth import touchdown_truth
@@ -206,6 +206,9 @@ def cmd_designate(a) -> int:
         pc = read_points(a.input)
         kind = "points"
         dropped = pc.n_dropped
+        if dropped and pc.points.shape[0] < MIN_POINTS:
+            raise ValueError(f"point cloud too small: {pc.points.shape[0]} points left after dropping "
+                             f"{dropped} rows with NaN or infinite coordinates, need at least {MIN_POINTS}")
         if dropped:
             print(f"{PROG}: warning: dropped {dropped} rows with NaN or infinite coordinates "
                   f"from {a.input} ({pc.points.shape[0]} left)", file=sys.stderr)

@@ -85,7 +85,14 @@ def _read_csv(path):
     cells = [c.strip().strip('"').lower() for c in (first.split(delim) if delim else first.split())]
     skip = 0
     cols = (0, 1, 2)
-    if any(any(ch.isalpha() for ch in c) for c in cells):
+    def _is_number(text):
+        try:
+            float(text)
+            return True
+        except ValueError:
+            return False
+
+    if not all(_is_number(c) for c in cells):
         skip = 1
         try:
             cols = tuple(cells.index(k) for k in ("x", "y", "z"))

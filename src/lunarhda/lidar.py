@@ -149,13 +149,11 @@ def scan(dem: Dem, config: LidarConfig = LidarConfig(), rng=None) -> LidarScan:
         raise TypeError(f"config must be a LidarConfig, got {type(config).__name__}")
     rng = as_rng(rng)
     z = dem.z_m
-    finite = np.isfinite(z)
-    if not finite.any():
+    z_min, z_max, z_mean = dem.z_range_m
+    if not np.isfinite(z_mean):
         raise ValueError("dem has no finite elevation")
-    z_min = float(z[finite].min())
-    z_max = float(z[finite].max())
     nadir = dem.center_m if config.nadir_xy_m is None else tuple(map(float, config.nadir_xy_m))
-    sensor = np.array([nadir[0], nadir[1], float(z[finite].mean()) + config.altitude_m])
+    sensor = np.array([nadir[0], nadir[1], z_mean + config.altitude_m])
 
     n = config.samples
     f = config.fov_rad

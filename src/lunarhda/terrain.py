@@ -12,6 +12,7 @@ they compose (``add_rocks(add_craters(plane(...)))``). Each random one takes
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy import ndimage
@@ -75,6 +76,14 @@ class Dem:
     def center_m(self) -> tuple[float, float]:
         x_min, x_max, y_min, y_max = self.extent_m
         return 0.5 * (x_min + x_max), 0.5 * (y_min + y_max)
+
+    @cached_property
+    def z_range_m(self) -> tuple[float, float, float]:
+        """``(min, max, mean)`` of the finite elevations (NaN if none); computed once."""
+        z = self.z_m
+        if not np.isfinite(z).any():
+            return (np.nan, np.nan, np.nan)
+        return (float(np.nanmin(z)), float(np.nanmax(z)), float(np.nanmean(z)))
 
     def with_z(self, z_m: np.ndarray) -> "Dem":
         return Dem(z_m, self.cell_size_m, self.origin_m, self.crs)

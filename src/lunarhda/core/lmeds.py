@@ -94,11 +94,18 @@ def _fit_window(px, py, pz, npts, res, work, state, n_trials, max_draws,
         ny *= inv
         nz *= inv
         d = -(nx * px[ia] + ny * py[ia] + nz * pz[ia])
+        below = 0
         for m in range(npts):
             r = nx * px[m] + ny * py[m] + nz * pz[m] + d
             work[m] = r * r  # eq. 7 with a unit normal
-        med = kth_smallest(work, npts, h)
+            if r * r < best_med:
+                below += 1
         good += 1
+        # the h-th order statistic beats best_med only if more than h residuals do:
+        # skip the selection otherwise (same result, about half the selections)
+        if below <= h:
+            continue
+        med = kth_smallest(work, npts, h)
         if med < best_med:
             best_med = med
             bnx, bny, bnz, bd = nx, ny, nz, d
