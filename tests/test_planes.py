@@ -160,3 +160,20 @@ def test_plane_fit_follows_rigid_rotation_of_the_plane(slope_deg, aspect, z0):
                        -np.sin(np.deg2rad(slope_deg)) * np.sin(aspect),
                        np.cos(np.deg2rad(slope_deg))])
     assert np.abs(n - expect).max() < 1e-6
+
+
+def test_result_does_not_depend_on_thread_count():
+    import numba
+
+    rng = np.random.default_rng(9)
+    dem = Dem(rng.normal(0, 0.2, (40, 40)), 0.5)
+    n0 = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = fit_planes(dem, PlaneFitConfig(footprint_m=2.0), rng=5)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        many = fit_planes(dem, PlaneFitConfig(footprint_m=2.0), rng=5)
+    finally:
+        numba.set_num_threads(n0)
+    np.testing.assert_array_equal(one.slope_rad, many.slope_rad)
+    np.testing.assert_array_equal(one.n_inliers, many.n_inliers)
