@@ -20,6 +20,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_pipeline.py
+	$(PY) benchmarks/bench_montecarlo.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -119,3 +119,17 @@ def test_regrid_validates():
         regrid(np.zeros((5, 3)), 0.0, (0, 0), (3, 3))
     with pytest.raises(ValueError, match="NaN or infinite"):
         regrid(np.array([[np.nan, 0, 0]]), 1.0, (0, 0), (3, 3))
+
+
+def test_position_and_attitude_errors_shift_measured_points():
+    dem = Dem(np.zeros((201, 201)), 0.5)
+    base = LidarConfig(altitude_m=50.0, fov_rad=np.deg2rad(20.0), samples=10, range_sigma_m=0.0)
+    a = scan(dem, base, rng=0)
+    # the lander is 1 m further east than it believes: the ground appears 1 m to the west
+    b = scan(dem, LidarConfig(**{**base.__dict__, "position_error_m": (1.0, 0.0, 0.0)}), rng=0)
+    np.testing.assert_allclose(b.points[:, 0], a.points[:, 0], atol=1e-9)
+    np.testing.assert_allclose(b.true_points[:, 0] - a.true_points[:, 0], 1.0, atol=1e-9)
+    # a boresight error of 0.01 rad at 50 m moves the true footprint about 0.5 m
+    c = scan(dem, LidarConfig(**{**base.__dict__, "attitude_error_rad": (0.01, 0.0)}), rng=0)
+    shift = c.true_points[:, 0] - a.true_points[:, 0]
+    assert 0.45 < shift.mean() < 0.55

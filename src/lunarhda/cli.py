@@ -227,6 +227,78 @@ def cmd_designate(a) -> int:
     return 0
 
 
+def _safe_zone(text):
+    try:
+        v = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x0,y0,x1,y1 in metres, got {text!r}") from None
+    if len(v) != 4 or not all(np.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected 4 finite numbers x0,y0,x1,y1, got {text!r}")
+    if not (v[2] > v[0] and v[3] > v[1]):
+        raise argparse.ArgumentTypeError(f"need x1 > x0 and y1 > y0, got {text!r}")
+    return v
+
+
+def _strategies(text):
+    if text == "all":
+        return tuple(STRATEGIES)
+    names = tuple(t.strip() for t in text.split(",") if t.strip())
+    bad = [n for n in names if n not in STRATEGIES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown strategy {bad[0] if bad else text!r}; choose from "
+                                         f"{', '.join(STRATEGIES)} or 'all'")
+    return names
+
+
+def cmd_montecarlo(a) -> int:
+    from .montecarlo import CampaignConfig, TerrainSpec, run_campaign
+    from .scenarios import SCENARIOS
+
+    if a.all and a.terrain:
+        raise ValueError("give either --all or --terrain, not both")
+    if not a.all and not a.terrain:
+        raise ValueError("give --terrain NAME|DEM.tif (repeatable) or --all")
+    if a.all:
+        specs = tuple(TerrainSpec(n) for n in SCENARIOS)
+    else:
+        specs = []
+        for t in a.terrain:
+            if t in SCENARIOS:
+                if a.safe_zone is not None:
+                    raise ValueError(f"--safe-zone applies to a DEM file, not to the built-in terrain {t!r}")
+                specs.append(TerrainSpec(t))
+            elif os.path.splitext(t)[1].lower() in (".tif", ".tiff", ".npy") or os.path.exists(t):
+                if a.safe_zone is None:
+                    raise ValueError(f"terrain {t!r} needs --safe-zone x0,y0,x1,y1")
+                specs.append(TerrainSpec(os.path.splitext(os.path.basename(t))[0], os.path.abspath(t),
+                                         a.safe_zone))
+            else:
+                raise ValueError(f"unknown terrain {t!r}; choose one of {', '.join(SCENARIOS)} or give a DEM file")
+        specs = tuple(specs)
+    cfg = CampaignConfig(specs, runs=a.runs, strategies=a.strategies, seed=a.seed,
+                         hda=HdaConfig(distance_form=a.distance_form),
+                         position_sigma_m=a.position_sigma,
+                         attitude_sigma_rad=float(np.deg2rad(a.attitude_sigma)))
+    t0 = time.perf_counter()
+    try:
+        summary = run_campaign(cfg, a.out, workers=a.workers, scheduler=a.scheduler, resume=a.resume,
+                               progress=not a.no_progress)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"{PROG}: interrupted; finished runs are kept in {a.out}/parts: "
+                         "rerun the same command with --resume\n")
+        return 130
+    lines = [f"lunarhda montecarlo: {len(specs)} terrain(s) x {a.runs} runs in "
+             f"{time.perf_counter() - t0:.1f} s -> {os.path.abspath(a.out)}",
+             f"{'terrain':<14}{'strategy':<14}{'safe %':>8}{'RMSE m':>8}{'true safe %':>13}"]
+    for t, by in summary.items():
+        for st, v in by.items():
+            lines.append(f"{t:<14}{st:<14}{100 * v['safe_probability']:>8.0f}{v['rmse_m']:>8.1f}"
+                         f"{100 * v['true_safe_rate']:>13.0f}")
+    lines.append(f"report: {os.path.join(os.path.abspath(a.out), 'report.md')} (and report.html)")
+    print("\n".join(lines))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Lidar-based hazard detection and avoidance for planetary landing")
     p.add_argument("--version", action="version", version=f"{PROG} {__version__}")
@@ -260,6 +332,31 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grid spacing, m (default: mean point spacing, or the DEM's)")
     _add_hda_options(g)
     g.set_defaults(func=cmd_designate)
+
+    m = sub.add_parser("montecarlo", help="Monte Carlo campaign of the four strategies (Tables 3.2-3.4)")
+    m.add_argument("--terrain", action="append", metavar="NAME|DEM",
+                   help="built-in terrain (steep, rough, lunar-steep, lunar-rough, lunar-smooth) or a "
+                        "DEM file; repeatable")
+    m.add_argument("--all", action="store_true", help="the five built-in terrains (and the report)")
+    m.add_argument("--safe-zone", type=_safe_zone, default=None, metavar="x0,y0,x1,y1",
+                   help="safe zone of a DEM file, in its coordinates (m)")
+    m.add_argument("--runs", type=_num(int, 1, lo_open=False), default=50)
+    m.add_argument("--strategies", type=_strategies, default=tuple(STRATEGIES), metavar="all|S,S",
+                   help="strategies to compare (default all)")
+    m.add_argument("--out", required=True, help="campaign directory")
+    m.add_argument("--seed", type=_num(int, 0, lo_open=False), default=0)
+    m.add_argument("--workers", type=_num(int, 0, lo_open=False), default=None,
+                   help="Dask workers on this machine (default: one per core; 0 = no Dask)")
+    m.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run on an existing Dask cluster instead")
+    m.add_argument("--resume", action="store_true", help="continue an interrupted campaign")
+    m.add_argument("--position-sigma", type=_num(float, 0, lo_open=False), default=0.0, metavar="M",
+                   help="lander position dispersion, 1 sigma per axis")
+    m.add_argument("--attitude-sigma", type=_num(float, 0, lo_open=False), default=0.0, metavar="DEG",
+                   help="pointing dispersion, 1 sigma per axis")
+    m.add_argument("--distance-form", choices=("inverse", "linear"), default="inverse")
+    m.add_argument("--no-progress", action="store_true")
+    m.set_defaults(func=cmd_montecarlo)
     return p
 
 

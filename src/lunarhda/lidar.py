@@ -53,6 +53,12 @@ class LidarConfig:
         Mirror-angle error per axis, 1 sigma (none).
     nadir_xy_m : (float, float) or None
         Ground point under the sensor; None = the DEM's centre.
+    position_error_m : (float, float, float)
+        True sensor position minus the position the lander believes (navigation error);
+        the rays start from the true position, the points are computed from the believed.
+    attitude_error_rad : (float, float)
+        Boresight error added to every true mirror angle (theta, phi); unknown to the
+        lander, like ``position_error_m``.
     """
 
     altitude_m: float = 500.0
@@ -61,6 +67,8 @@ class LidarConfig:
     range_sigma_m: float = 0.02
     angle_sigma_rad: float = 0.0
     nadir_xy_m: tuple[float, float] | None = None
+    position_error_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude_error_rad: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self):
         positive("altitude_m", self.altitude_m)
@@ -72,6 +80,10 @@ class LidarConfig:
             x, y = (float(v) for v in self.nadir_xy_m)
             if not (np.isfinite(x) and np.isfinite(y)):
                 raise ValueError(f"nadir_xy_m must be finite, got {self.nadir_xy_m!r}")
+        if len(self.position_error_m) != 3 or not np.isfinite(self.position_error_m).all():
+            raise ValueError(f"position_error_m must be 3 finite numbers, got {self.position_error_m!r}")
+        if len(self.attitude_error_rad) != 2 or not np.isfinite(self.attitude_error_rad).all():
+            raise ValueError(f"attitude_error_rad must be 2 finite numbers, got {self.attitude_error_rad!r}")
 
     @property
     def gsd_m(self) -> float:
@@ -160,13 +172,18 @@ def scan(dem: Dem, config: LidarConfig = LidarConfig(), rng=None) -> LidarScan:
     ang = -0.5 * f + (np.arange(n) + 0.5) * f / n
     theta, phi = np.meshgrid(ang, ang)           # row = phi (y), column = theta (x)
     b_nom = scan_directions(theta, phi).reshape(-1, 3)
-    if config.angle_sigma_rad > 0:
-        theta_t = theta + rng.normal(0.0, config.angle_sigma_rad, theta.shape)
-        phi_t = phi + rng.normal(0.0, config.angle_sigma_rad, phi.shape)
+    d_theta, d_phi = (float(v) for v in config.attitude_error_rad)
+    if config.angle_sigma_rad > 0 or d_theta or d_phi:
+        theta_t = theta + d_theta
+        phi_t = phi + d_phi
+        if config.angle_sigma_rad > 0:
+            theta_t = theta_t + rng.normal(0.0, config.angle_sigma_rad, theta.shape)
+            phi_t = phi_t + rng.normal(0.0, config.angle_sigma_rad, phi.shape)
         b_true = scan_directions(theta_t, phi_t).reshape(-1, 3)
     else:
         b_true = b_nom
-    origins = np.broadcast_to(sensor, b_true.shape)
+    sensor_true = sensor + np.asarray(config.position_error_m, dtype=float)
+    origins = np.broadcast_to(sensor_true, b_true.shape)
     t = raytrace_bilinear(z, dem.origin_m[0], dem.origin_m[1], dem.cell_size_m,
                           z_min, z_max, np.ascontiguousarray(origins),
                           np.ascontiguousarray(b_true), 1e-6)
@@ -174,5 +191,5 @@ def scan(dem: Dem, config: LidarConfig = LidarConfig(), rng=None) -> LidarScan:
     rho = t[hit] + rng.normal(0.0, config.range_sigma_m, int(hit.sum())) \
         if config.range_sigma_m > 0 else t[hit]
     points = sensor + rho[:, None] * b_nom[hit]
-    true_points = sensor + t[hit, None] * b_true[hit]
+    true_points = sensor_true + t[hit, None] * b_true[hit]
     return LidarScan(points, sensor, nadir, hit.reshape(n, n), true_points, config)

@@ -1,0 +1,462 @@
+"""Monte Carlo campaigns of thesis section 3.3 (Tables 3.2-3.4), on Dask.
+
+A *run* is one lidar scan with fresh noise (range, mirror angle, and optionally lander
+position and attitude dispersion) followed by designation with every requested strategy
+on that same measurement. Each run's random stream is
+``SeedSequence(seed, spawn_key=(terrain_key, run))``: a pure function of the master seed,
+the terrain and the run index, so results are identical for any number of workers and
+any order of completion.
+
+Execution: ``workers=0`` runs in this process (no Dask); otherwise a Dask
+``LocalCluster`` (one single-threaded worker process per core by default) or, with
+``scheduler="tcp://host:port"``, an existing cluster. Only the client writes files:
+each finished run becomes ``parts/<terrain>__<run>.parquet`` (written to a temporary
+name, then renamed), so an interrupted campaign resumes with ``resume=True`` without
+recomputing, losing or duplicating a run; tasks lost with a worker are retried.
+
+Dask starts its worker processes with ``spawn``: a script that calls ``run_campaign``
+must do so under ``if __name__ == "__main__":``.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import sys
+import time
+import zlib
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from ._validate import non_negative, positive_int
+from .hazards import STRATEGIES, get_strategy
+from .lidar import LidarConfig
+from .pipeline import HdaConfig, simulate_single_shot
+from .scenarios import SCENARIOS, make_scenario, scenario_from_dem
+from .terrain import SafeZone, Scenario
+from .truth import touchdown_truth
+
+__all__ = ["TerrainSpec", "CampaignConfig", "run_one", "run_campaign", "summarise",
+           "wilson_interval", "bootstrap_rmse", "load_runs", "COLUMNS"]
+
+#: per-run table columns (timing columns ``t_*`` are the only non-deterministic ones)
+COLUMNS = ("terrain", "run", "seed", "strategy", "status", "x_m", "y_m", "inside_safe_zone",
+           "distance_to_centre_m", "cost", "w_terrain", "w_dtnr", "w_dtns", "true_slope_deg",
+           "true_max_deviation_m", "true_safe", "mean_slope_deg", "mean_roughness_m",
+           "position_error_x_m", "position_error_y_m", "attitude_error_x_rad",
+           "attitude_error_y_rad", "t_scan_ms", "t_regrid_ms", "t_lmeds_ms", "t_hazards_ms",
+           "t_designation_ms")
+
+
+@dataclass(frozen=True)
+class TerrainSpec:
+    """A built-in terrain by name, or a user DEM file with its safe zone."""
+
+    name: str
+    path: str | None = None
+    safe_zone: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self):
+        if self.path is None:
+            if self.name not in SCENARIOS:
+                raise ValueError(f"unknown terrain {self.name!r}; choose one of "
+                                 f"{', '.join(SCENARIOS)} or give a DEM file")
+        elif self.safe_zone is None:
+            raise ValueError(f"terrain {self.path!r} needs a safe zone (--safe-zone x0,y0,x1,y1)")
+        if self.safe_zone is not None:
+            SafeZone(*self.safe_zone)
+
+    @property
+    def key(self) -> int:
+        """Stable integer for the seed's spawn key."""
+        if self.path is None:
+            return SCENARIOS.index(self.name)
+        return 1000 + zlib.crc32(os.path.abspath(self.path).encode())
+
+
+@functools.lru_cache(maxsize=8)
+def _scenario(spec: TerrainSpec, terrain_seed: int) -> Scenario:
+    if spec.path is None:
+        return make_scenario(spec.name, terrain_seed)
+    return scenario_from_dem(spec.path, SafeZone(*spec.safe_zone), spec.name)
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """What to run.
+
+    Parameters
+    ----------
+    terrains : tuple of TerrainSpec
+    runs : int
+        Runs per terrain (the thesis used 50).
+    strategies : tuple of str
+    seed : int
+        Master seed of the measurement noise.
+    terrain_seed : int
+        Seed of the built-in terrains (fixed across runs: the terrain is the truth).
+    lidar : LidarConfig
+    hda : HdaConfig
+    position_sigma_m : float
+        Lander horizontal position dispersion, 1 sigma per axis (unknown to the lander).
+    attitude_sigma_rad : float
+        Boresight pointing dispersion, 1 sigma per axis.
+    """
+
+    terrains: tuple[TerrainSpec, ...]
+    runs: int = 50
+    strategies: tuple[str, ...] = tuple(STRATEGIES)
+    seed: int = 0
+    terrain_seed: int = 0
+    lidar: LidarConfig = LidarConfig()
+    hda: HdaConfig = HdaConfig()
+    position_sigma_m: float = 0.0
+    attitude_sigma_rad: float = 0.0
+
+    def __post_init__(self):
+        if not self.terrains:
+            raise ValueError("terrains must name at least one terrain")
+        names = [t.name for t in self.terrains]
+        if len(set(names)) != len(names):
+            raise ValueError(f"terrain names must be unique, got {names}")
+        positive_int("runs", self.runs, 1)
+        if not self.strategies:
+            raise ValueError("strategies must name at least one strategy")
+        for s in self.strategies:
+            get_strategy(s)
+        if int(self.seed) < 0 or int(self.terrain_seed) < 0:
+            raise ValueError(f"seeds must be >= 0, got {self.seed}, {self.terrain_seed}")
+        non_negative("position_sigma_m", self.position_sigma_m)
+        non_negative("attitude_sigma_rad", self.attitude_sigma_rad)
+
+    def tasks(self) -> list[tuple[int, int]]:
+        return [(i, r) for i in range(len(self.terrains)) for r in range(self.runs)]
+
+    def to_record(self) -> dict:
+        return {"terrains": [asdict(t) for t in self.terrains], "runs": self.runs,
+                "strategies": list(self.strategies), "seed": self.seed,
+                "terrain_seed": self.terrain_seed, "lidar": asdict(self.lidar),
+                "hda": self.hda.to_record(), "position_sigma_m": self.position_sigma_m,
+                "attitude_sigma_rad": self.attitude_sigma_rad}
+
+
+def run_one(config: CampaignConfig, terrain_index: int, run: int,
+            scenario: Scenario | None = None) -> list[dict]:
+    """One run: scan with fresh noise, designate with every strategy, score on the truth.
+
+    ``scenario`` is the built terrain (built here from ``config`` when None).
+    Returns one record (``COLUMNS``) per strategy.
+    """
+    spec = config.terrains[terrain_index]
+    scen = scenario if scenario is not None else _scenario(spec, config.terrain_seed)
+    ss = np.random.SeedSequence(config.seed, spawn_key=(spec.key, run))
+    rng = np.random.default_rng(ss)
+    pos = rng.normal(0.0, config.position_sigma_m, 2) if config.position_sigma_m > 0 else np.zeros(2)
+    att = rng.normal(0.0, config.attitude_sigma_rad, 2) if config.attitude_sigma_rad > 0 else np.zeros(2)
+    lidar = replace(config.lidar, position_error_m=(float(pos[0]), float(pos[1]), 0.0),
+                    attitude_error_rad=(float(att[0]), float(att[1])))
+    _, base = simulate_single_shot(scen.dem, lidar, config.hda, rng)
+    fitted = base.planes.fitted
+    mean_slope = float(np.nanmean(base.planes.slope_deg[fitted])) if fitted.any() else math.nan
+    mean_rough = float(np.nanmean(base.planes.roughness_m[fitted])) if fitted.any() else math.nan
+    zone = scen.safe_zone
+    cx, cy = zone.center_m
+    out = []
+    for name in config.strategies:
+        res = base if name == base.config.strategy else base.restrategise(name)
+        d = res.designation
+        rec = {"terrain": spec.name, "run": run, "seed": config.seed, "strategy": name,
+               "status": d.status, "x_m": math.nan, "y_m": math.nan, "inside_safe_zone": False,
+               "distance_to_centre_m": math.nan, "cost": math.nan,
+               "w_terrain": d.weights.get("terrain", 0.0), "w_dtnr": d.weights.get("dtnr", 0.0),
+               "w_dtns": d.weights.get("dtns", 0.0), "true_slope_deg": math.nan,
+               "true_max_deviation_m": math.nan, "true_safe": False,
+               "mean_slope_deg": mean_slope, "mean_roughness_m": mean_rough,
+               "position_error_x_m": float(pos[0]), "position_error_y_m": float(pos[1]),
+               "attitude_error_x_rad": float(att[0]), "attitude_error_y_rad": float(att[1])}
+        if d.ok:
+            # the lander flies to where it believes the target is; the truth is offset by
+            # its navigation error
+            tx, ty = d.x_m + pos[0], d.y_m + pos[1]
+            tt = touchdown_truth(scen.dem, tx, ty, config.hda.planes.footprint_m, config.hda.thresholds)
+            rec.update(x_m=float(tx), y_m=float(ty), inside_safe_zone=bool(zone.contains(tx, ty)),
+                       distance_to_centre_m=float(np.hypot(tx - cx, ty - cy)), cost=d.cost,
+                       true_slope_deg=tt.slope_deg, true_max_deviation_m=tt.max_deviation_m,
+                       true_safe=bool(tt.safe))
+        tm = res.timings_ms
+        for k in ("scan", "regrid", "lmeds", "hazards", "designation"):
+            rec[f"t_{k}_ms"] = float(tm.get(k, math.nan))
+        out.append(rec)
+    return out
+
+
+def _task(config: CampaignConfig, terrain_index: int, runs: tuple[int, ...],
+          scenario: Scenario) -> list[tuple[int, list[dict]]]:
+    """The Dask task: a few runs of one terrain, single-threaded numba (one worker per core).
+
+    Batching keeps the scheduler's share of two cores small; each run is still written
+    (and resumed) on its own.
+    """
+    import numba
+
+    numba.set_num_threads(1)
+    return [(r, run_one(config, terrain_index, r, scenario)) for r in runs]
+
+
+def _chunks(todo: list[tuple[int, int]], n_workers: int) -> list[tuple[int, tuple[int, ...]]]:
+    """Group pending runs by terrain into batches of at most 5 (fewer when few remain)."""
+    size = max(1, min(5, len(todo) // max(1, 4 * n_workers)))
+    out = []
+    for ti in dict.fromkeys(t for t, _ in todo):
+        runs = [r for t, r in todo if t == ti]
+        out += [(ti, tuple(runs[i:i + size])) for i in range(0, len(runs), size)]
+    return out
+
+
+# --------------------------------------------------------------------------- files
+
+def _part_name(config: CampaignConfig, ti: int, run: int) -> str:
+    return f"{config.terrains[ti].name}__{run:05d}.parquet"
+
+
+def _write_part(path: str, records: list[dict]):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pylist([{k: r[k] for k in COLUMNS} for r in records])
+    tmp = path + ".tmp"
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+
+
+def load_runs(out_dir: str) -> list[dict]:
+    """All per-run records of a campaign directory (sorted by terrain, run, strategy)."""
+    import pyarrow.parquet as pq
+
+    path = os.path.join(out_dir, "runs.parquet")
+    if os.path.exists(path):
+        rows = pq.read_table(path).to_pylist()
+    else:
+        parts = os.path.join(out_dir, "parts")
+        rows = []
+        for name in sorted(os.listdir(parts)):
+            if name.endswith(".parquet"):
+                rows += pq.read_table(os.path.join(parts, name)).to_pylist()
+    return rows
+
+
+class _Progress:
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.total, self.done0, self.done = total, done, done
+        self.t0 = time.perf_counter()
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.last_pct = -1
+
+    def step(self):
+        self.done += 1
+        if not self.enabled:
+            return
+        el = time.perf_counter() - self.t0
+        rate = (self.done - self.done0) / el if el > 0 else 0.0
+        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
+        width = 30
+        fill = int(width * self.done / self.total)
+        line = (f"montecarlo [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} runs"
+                f"  {rate:5.1f} runs/s  ETA {eta:5.0f} s")
+        pct = int(100 * self.done / self.total) // 10
+        if self.tty:
+            sys.stderr.write("\r" + line + ("\n" if self.done == self.total else ""))
+            sys.stderr.flush()
+        elif pct != self.last_pct or self.done == self.total:
+            self.last_pct = pct
+            sys.stderr.write(line + "\n")
+
+
+def run_campaign(config: CampaignConfig, out_dir: str, *, workers: int | None = None,
+                 scheduler: str | None = None, resume: bool = False, progress: bool = True,
+                 _stop_after: int | None = None) -> dict:
+    """Run (or resume) a campaign into ``out_dir``; returns the summary.
+
+    Parameters
+    ----------
+    config : CampaignConfig
+    out_dir : str
+        Receives ``campaign.json``, ``parts/``, ``runs.parquet``, ``summary.json``,
+        ``report.md``, ``report.html`` and the figures.
+    workers : int or None
+        0 = in this process; None = one Dask worker per core; ignored with ``scheduler``.
+    scheduler : str or None
+        Address of an existing Dask scheduler.
+    resume : bool
+        Continue a campaign whose ``campaign.json`` matches ``config``.
+    progress : bool
+        Progress bar on stderr.
+    """
+    if not isinstance(config, CampaignConfig):
+        raise TypeError(f"config must be a CampaignConfig, got {type(config).__name__}")
+    # built once here (fails fast on a bad DEM or safe zone, before any output) and
+    # shipped to the workers, which need not see the user's files
+    scenarios = [_scenario(spec, config.terrain_seed) for spec in config.terrains]
+    parts = os.path.join(out_dir, "parts")
+    manifest = os.path.join(out_dir, "campaign.json")
+    record = json.loads(json.dumps(config.to_record()))
+    if os.path.exists(manifest):
+        with open(manifest) as fh:
+            old = json.load(fh)
+        if not resume:
+            raise ValueError(f"{out_dir} already holds a campaign; use --resume or another --out")
+        if old != record:
+            raise ValueError(f"--resume: the campaign in {out_dir} was run with other parameters")
+    elif resume and os.path.isdir(parts) and os.listdir(parts):
+        raise ValueError(f"--resume: {out_dir} has parts but no campaign.json")
+    os.makedirs(parts, exist_ok=True)
+    if not os.path.exists(manifest):
+        from .io import write_json
+        write_json(manifest, record)
+    for name in os.listdir(parts):  # an interrupted write leaves only a .tmp
+        if name.endswith(".tmp"):
+            os.unlink(os.path.join(parts, name))
+    todo = [(ti, r) for ti, r in config.tasks()
+            if not os.path.exists(os.path.join(parts, _part_name(config, ti, r)))]
+    bar = _Progress(len(config.tasks()), len(config.tasks()) - len(todo), progress)
+    written = 0
+
+    def _done(ti, r, records):
+        nonlocal written
+        _write_part(os.path.join(parts, _part_name(config, ti, r)), records)
+        written += 1
+        bar.step()
+        if _stop_after is not None and written >= _stop_after:
+            raise KeyboardInterrupt(f"stopped after {written} runs (test hook)")
+
+    t0 = time.perf_counter()
+    if todo and workers == 0 and scheduler is None:
+        for ti, r in todo:
+            _done(ti, r, run_one(config, ti, r))
+    elif todo:
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler is None:
+            import logging
+
+            n = workers if workers is not None else (os.cpu_count() or 1)
+            cluster = LocalCluster(n_workers=positive_int("workers", n, 1), threads_per_worker=1,
+                                   processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR)
+        client = Client(cluster if cluster is not None else scheduler)
+        try:
+            cfg = client.scatter(config, broadcast=True)
+            scen = client.scatter(scenarios, broadcast=True)
+            n_w = max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
+            futs = {client.submit(_task, cfg, ti, runs, scen[ti], pure=False, retries=3): ti
+                    for ti, runs in _chunks(todo, n_w)}
+            for fut in as_completed(futs):
+                for r, records in fut.result():
+                    _done(futs[fut], r, records)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    elapsed = time.perf_counter() - t0
+    return finalise(config, out_dir, elapsed_s=elapsed, computed=written)
+
+
+# --------------------------------------------------------------------------- statistics
+
+def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a proportion ``k / n`` (95 % by default)."""
+    if n <= 0:
+        return (math.nan, math.nan)
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def bootstrap_rmse(d: np.ndarray, rng, n_boot: int = 2000) -> tuple[float, float]:
+    """Percentile bootstrap 95 % interval of ``sqrt(mean(d^2))``."""
+    d = np.asarray(d, dtype=float)
+    if d.size == 0:
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(rng)
+    idx = rng.integers(0, d.size, size=(n_boot, d.size))
+    boots = np.sqrt(np.mean(d[idx] ** 2, axis=1))
+    lo, hi = np.percentile(boots, [2.5, 97.5])
+    return (float(lo), float(hi))
+
+
+def summarise(rows: list[dict], seed: int = 0) -> dict:
+    """Per terrain and strategy: Tables 3.2-3.4 with 95 % intervals.
+
+    ``safe_probability`` (Table 3.3) is the fraction of runs whose target lies in the
+    safe zone; a ``no_safe_site`` run counts as not safe. ``rmse_m`` (Table 3.4) is over
+    the runs that designated a target. ``true_safe_rate`` is the fraction of runs whose
+    touchdown is safe on the reference DEM.
+    """
+    out: dict = {}
+    terrains = list(dict.fromkeys(r["terrain"] for r in rows))
+    for ti, t in enumerate(terrains):
+        tr = [r for r in rows if r["terrain"] == t]
+        by_run = {r["run"]: r for r in tr}
+        slope = float(np.nanmean([r["mean_slope_deg"] for r in by_run.values()]))
+        rough = float(np.nanmean([r["mean_roughness_m"] for r in by_run.values()]))
+        out[t] = {}
+        for si, s in enumerate(dict.fromkeys(r["strategy"] for r in tr)):
+            sr = sorted((r for r in tr if r["strategy"] == s), key=lambda r: r["run"])
+            n = len(sr)
+            k_in = sum(bool(r["inside_safe_zone"]) for r in sr)
+            k_true = sum(bool(r["true_safe"]) for r in sr)
+            d = np.array([r["distance_to_centre_m"] for r in sr if r["status"] == "ok"])
+            rmse = float(np.sqrt(np.mean(d ** 2))) if d.size else math.nan
+            out[t][s] = {
+                "n": n,
+                "n_no_safe_site": sum(r["status"] != "ok" for r in sr),
+                "safe_probability": k_in / n, "safe_probability_ci95": list(wilson_interval(k_in, n)),
+                "rmse_m": rmse,
+                "rmse_m_ci95": list(bootstrap_rmse(d, np.random.SeedSequence(seed, spawn_key=(ti, si)))),
+                "true_safe_rate": k_true / n, "true_safe_rate_ci95": list(wilson_interval(k_true, n)),
+                "mean_slope_deg": slope, "mean_roughness_m": rough,
+            }
+    return out
+
+
+def _no_nan(o):
+    """JSON has no NaN: write null instead."""
+    if isinstance(o, float) and math.isnan(o):
+        return None
+    if isinstance(o, dict):
+        return {k: _no_nan(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_no_nan(v) for v in o]
+    return o
+
+
+def finalise(config: CampaignConfig, out_dir: str, *, elapsed_s: float = math.nan,
+             computed: int = 0) -> dict:
+    """Merge the parts, write ``runs.parquet``, ``summary.json``, the report and figures."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from .io import write_json
+    from .report import write_report
+
+    parts = os.path.join(out_dir, "parts")
+    rows = []
+    for ti, r in config.tasks():
+        rows += pq.read_table(os.path.join(parts, _part_name(config, ti, r))).to_pylist()
+    table = pa.Table.from_pylist(rows)
+    tmp = os.path.join(out_dir, "runs.parquet.tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, os.path.join(out_dir, "runs.parquet"))
+    summary = summarise(rows, config.seed)
+    meta = {"runs_per_terrain": config.runs, "strategies": list(config.strategies),
+            "seed": config.seed, "computed_this_call": computed, "elapsed_s": elapsed_s}
+    write_json(os.path.join(out_dir, "summary.json"), _no_nan({"campaign": meta, "terrains": summary}))
+    scenarios = {t.name: _scenario(t, config.terrain_seed) for t in config.terrains}
+    write_report(out_dir, summary, rows, scenarios, config)
+    return summary

@@ -1,0 +1,169 @@
+"""Monte Carlo campaigns: statistics by hand, determinism across workers, resume, report."""
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from lunarhda.cli import main
+from lunarhda.montecarlo import (CampaignConfig, TerrainSpec, bootstrap_rmse, load_runs,
+                                 run_campaign, summarise, wilson_interval)
+from lunarhda.scenarios import SCENARIOS, THESIS_TABLE_3_2, golombek_rapp_diameters, make_scenario
+from lunarhda.terrain import Dem
+
+TINY = CampaignConfig((TerrainSpec("lunar-smooth"),), runs=3, strategies=("ls", "ls+dtnr+dtns"), seed=7)
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if not k.startswith("t_")} for r in rows]
+
+
+def _same(a, b):
+    assert len(a) == len(b)
+    for r1, r2 in zip(_strip(a), _strip(b)):
+        assert r1.keys() == r2.keys()
+        for k in r1:
+            u, v = r1[k], r2[k]
+            assert u == v or (isinstance(u, float) and math.isnan(u) and math.isnan(v)), (k, u, v)
+
+
+def test_wilson_interval_hand_values():
+    # p = 0.5, n = 10, z = 1.96: centre 0.5, half-width 1.96 sqrt(0.025 + 0.0096) / 1.3841 = 0.2634
+    lo, hi = wilson_interval(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    # k = 0: upper bound z^2 / (n + z^2) = 3.8415 / 13.8415 = 0.2775
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(50, 50)[1] == 1.0
+
+
+def test_bootstrap_rmse():
+    assert bootstrap_rmse(np.full(20, 3.0), 0) == pytest.approx((3.0, 3.0))
+    lo, hi = bootstrap_rmse(np.array([3.0, 4.0] * 10), 0)
+    assert lo <= math.sqrt(12.5) <= hi
+
+
+def test_summarise_hand_computed():
+    rows = []
+    # 4 runs, strategy A: inside, inside, outside, no site; distances 3, 4, 12
+    for run, (status, inside, d, safe) in enumerate([("ok", True, 3.0, True), ("ok", True, 4.0, True),
+                                                      ("ok", False, 12.0, False),
+                                                      ("no_safe_site", False, math.nan, False)]):
+        rows.append({"terrain": "t", "run": run, "strategy": "A", "status": status,
+                     "inside_safe_zone": inside, "distance_to_centre_m": d, "true_safe": safe,
+                     "mean_slope_deg": 2.0 + run, "mean_roughness_m": 0.1})
+    s = summarise(rows)["t"]["A"]
+    assert s["n"] == 4 and s["n_no_safe_site"] == 1
+    assert s["safe_probability"] == 0.5 and s["true_safe_rate"] == 0.5
+    assert s["rmse_m"] == pytest.approx(math.sqrt((9 + 16 + 144) / 3))
+    assert s["mean_slope_deg"] == pytest.approx(3.5)
+    assert s["safe_probability_ci95"] == pytest.approx(list(wilson_interval(2, 4)))
+
+
+def test_golombek_rapp_abundance():
+    # the rocks drawn cover about F_k(d_min) - F_k(d_max) of the area
+    k, area = 0.1, 1e4
+    d = golombek_rapp_diameters(0, area, k, 0.3, 3.0)
+    covered = np.sum(np.pi * d ** 2 / 4) / area
+    q = 1.79 + 0.152 / k
+    expect = k * (np.exp(-q * 0.3) - np.exp(-q * 3.0))
+    assert covered == pytest.approx(expect, rel=0.1)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_scenarios_have_a_gentle_rock_free_safe_zone(name):
+    sc = make_scenario(name, 0)
+    assert sc.dem.shape == (1000, 1000) and sc.dem.cell_size_m == 0.1
+    X, Y = np.meshgrid(sc.dem.x_m, sc.dem.y_m)
+    zone = sc.safe_zone
+    inside = (X > zone.x_min + 0.3) & (X < zone.x_max - 0.3) & (Y > zone.y_min + 0.3) & (Y < zone.y_max - 0.3)
+    z = sc.dem.z_m
+    gy, gx = np.gradient(z, 0.1)
+    slope = np.degrees(np.arctan(np.hypot(gx, gy)))
+    assert slope[inside].max() < 2.5           # the zone is tilted at most 2 deg
+    A = np.column_stack([X[inside], Y[inside], np.ones(inside.sum())])
+    coef, *_ = np.linalg.lstsq(A, z[inside], rcond=None)
+    assert np.abs(z[inside] - A @ coef).max() < 0.05   # no rock, no step inside it
+
+
+def test_same_table_with_one_and_two_workers_and_in_process(tmp_path):
+    a = run_campaign(TINY, str(tmp_path / "w0"), workers=0, progress=False)
+    run_campaign(TINY, str(tmp_path / "w1"), workers=1, progress=False)
+    run_campaign(TINY, str(tmp_path / "w2"), workers=2, progress=False)
+    r0, r1, r2 = (load_runs(str(tmp_path / w)) for w in ("w0", "w1", "w2"))
+    _same(r0, r1)
+    _same(r0, r2)
+    assert len(r0) == 3 * 2
+    assert a["lunar-smooth"]["ls+dtnr+dtns"]["n"] == 3
+
+
+def test_resume_after_interruption(tmp_path):
+    out = str(tmp_path / "c")
+    cfg = CampaignConfig((TerrainSpec("lunar-smooth"), TerrainSpec("steep")), runs=3,
+                         strategies=("ls", "ls+dtns"), seed=3)
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(cfg, out, workers=0, progress=False, _stop_after=2)
+    assert len(os.listdir(os.path.join(out, "parts"))) == 2
+    mtimes = {p: os.stat(os.path.join(out, "parts", p)).st_mtime_ns for p in os.listdir(os.path.join(out, "parts"))}
+    with pytest.raises(ValueError, match="already holds a campaign"):
+        run_campaign(cfg, out, workers=0, progress=False)
+    with pytest.raises(ValueError, match="other parameters"):
+        run_campaign(CampaignConfig(cfg.terrains, runs=4, strategies=cfg.strategies, seed=3), out,
+                     workers=0, resume=True, progress=False)
+    run_campaign(cfg, out, workers=0, resume=True, progress=False)
+    for p, t in mtimes.items():  # finished runs were not recomputed
+        assert os.stat(os.path.join(out, "parts", p)).st_mtime_ns == t
+    rows = load_runs(out)
+    keys = [(r["terrain"], r["run"], r["strategy"]) for r in rows]
+    assert len(keys) == len(set(keys)) == 2 * 3 * 2
+    fresh = str(tmp_path / "fresh")
+    run_campaign(cfg, fresh, workers=0, progress=False)
+    _same(rows, load_runs(fresh))
+
+
+def test_report_and_summary_files(tmp_path):
+    out = tmp_path / "r"
+    run_campaign(TINY, str(out), workers=0, progress=False)
+    s = json.loads((out / "summary.json").read_text())
+    v = s["terrains"]["lunar-smooth"]["ls+dtnr+dtns"]
+    for key in ("n", "safe_probability", "safe_probability_ci95", "rmse_m", "rmse_m_ci95",
+                "true_safe_rate", "mean_slope_deg", "mean_roughness_m"):
+        assert key in v
+    md = (out / "report.md").read_text()
+    assert "Table 3.2" in md and "Table 3.3" in md and "Table 3.4" in md and "## Findings" in md
+    assert f"{THESIS_TABLE_3_2['lunar-smooth'][1]}" in md
+    assert "<table>" in (out / "report.html").read_text()
+    assert (out / "fig_lunar-smooth.png").stat().st_size > 0 and (out / "campaign.png").exists()
+    assert (out / "runs.parquet").exists()
+
+
+def test_cli_montecarlo_user_dem_and_errors(tmp_path, capsys):
+    from lunarhda.io import write_geotiff
+
+    dem = Dem(np.random.default_rng(0).normal(0, 0.01, (400, 400)), 0.25)  # 100 m plain
+    path = str(tmp_path / "plain.tif")
+    write_geotiff(path, dem)
+    out = tmp_path / "u"
+    assert main(["montecarlo", "--terrain", path, "--safe-zone", "40,40,60,60", "--runs", "2",
+                 "--strategies", "ls,ls+dtnr", "--workers", "0", "--out", str(out), "--no-progress"]) == 0
+    rows = load_runs(str(out))
+    assert {r["terrain"] for r in rows} == {"plain"} and len(rows) == 4
+    capsys.readouterr()
+    for argv, msg in [
+        (["montecarlo", "--out", str(tmp_path / "e")], "give --terrain"),
+        (["montecarlo", "--terrain", "moon", "--out", str(tmp_path / "e")], "unknown terrain 'moon'"),
+        (["montecarlo", "--terrain", path, "--out", str(tmp_path / "e")], "needs --safe-zone"),
+        (["montecarlo", "--terrain", path, "--safe-zone", "0,0,500,10", "--out", str(tmp_path / "e")],
+         "not inside the DEM"),
+        (["montecarlo", "--terrain", "steep", "--safe-zone", "1,2,3", "--out", str(tmp_path / "e")],
+         "expected 4 finite numbers"),
+        (["montecarlo", "--all", "--strategies", "ls,best", "--out", str(tmp_path / "e")],
+         "unknown strategy 'best'"),
+    ]:
+        try:
+            rc = main(argv)
+        except SystemExit as e:
+            rc = e.code
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc != 0 and len(err) == 1 and msg in err[0], (argv, err)
+    assert not (tmp_path / "e").exists()
