@@ -267,6 +267,9 @@ def _tmp_path(path: str) -> str:
     d = os.path.dirname(os.path.abspath(path)) or "."
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.basename(path), dir=d)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the final file should honour the umask
     return tmp
 
 
@@ -358,6 +361,9 @@ class OutputDir:
 
     def __enter__(self):
         self.path = tempfile.mkdtemp(prefix=".lunarhda-", dir=os.path.dirname(self.final))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.path, 0o777 & ~umask)
         return self
 
     def file(self, name: str) -> str:
