@@ -1,4 +1,6 @@
 """LMedS smooth planes: known answers, outliers, invariances, the reference oracle."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -177,3 +179,70 @@ def test_result_does_not_depend_on_thread_count():
         numba.set_num_threads(n0)
     np.testing.assert_array_equal(one.slope_rad, many.slope_rad)
     np.testing.assert_array_equal(one.n_inliers, many.n_inliers)
+
+
+# ----------------------------------------------------------------- the fast method
+
+@pytest.mark.kernels
+def test_fast_equals_least_squares_on_a_noise_free_plane():
+    dem = plane((60, 60), 0.1, slope_rad=np.deg2rad(7.0), aspect_rad=0.7, z0_m=2.0)
+    sp = fit_planes(dem, PlaneFitConfig(footprint_m=2.0, method="fast"), rng=0)
+    ok = sp.fitted
+    assert ok[10:-10, 10:-10].all()          # corners hold fewer than half a window
+    assert np.abs(sp.slope_deg[ok] - 7.0).max() < 1e-6
+    assert np.nanmax(sp.roughness_m) < 1e-9
+    assert not sp.robust_mask.any() and not sp.outlier_mask.any()
+
+
+def test_fast_rejects_rocks_like_lmeds():
+    rng = np.random.default_rng(0)
+    dem = plane((120, 120), 0.1, slope_rad=np.deg2rad(3.0))
+    dem = add_rocks(dem, np.array([[4.0, 4.0], [8.0, 7.0]]), np.array([1.2, 0.8]), np.array([0.5, 0.35]))
+    dem = dem.with_z(dem.z_m + rng.normal(0, 0.01, dem.shape))
+    cfg = PlaneFitConfig(footprint_m=3.0, refine_steps=10)
+    fast = fit_planes(dem, replace(cfg, method="fast"), rng=1)
+    exact = fit_planes(dem, cfg, rng=1)
+    ok = fast.fitted & exact.fitted
+    # the rock tops are outliers; slopes stay at 3 deg and rock roughness is their height
+    assert fast.outlier_mask[40, 40] and fast.roughness_m[40, 40] == pytest.approx(0.5, abs=0.05)
+    assert np.percentile(np.abs(fast.slope_deg[ok] - 3.0), 99) < 0.5
+    assert (np.abs(fast.slope_deg - exact.slope_deg)[ok] < 0.5).mean() > 0.99
+    assert ((fast.roughness_m > 0.3) == (exact.roughness_m > 0.3))[ok].mean() > 0.999
+
+
+@pytest.mark.parametrize("name", ["steep", "lunar-rough"])
+def test_fast_agrees_with_exact_as_well_as_exact_agrees_with_itself(name):
+    # The reference LMedS draws random triples (t = 4 from eq. 8), so with a 5 m footprint
+    # at 0.1 m (51 x 51 cells) two seeds of the *exact* method disagree on a few percent of
+    # cells by more than 0.5 deg. The fast method must be at least as close to the exact
+    # one as the exact one is to itself, and agree on the hazard class of >= 90 / 98 %.
+    from lunarhda.hazards import HazardThresholds
+    from lunarhda.scenarios import make_scenario
+
+    sc = make_scenario(name, 0)
+    z = sc.dem.z_m[560:680, 600:720] + np.random.default_rng(0).normal(0, 0.02, (120, 120))
+    dem = Dem(z, 0.1)
+    th = HazardThresholds()
+    cfg = PlaneFitConfig(refine_steps=10)
+    a = fit_planes(dem, cfg, rng=1)
+    b = fit_planes(dem, cfg, rng=2)
+    f = fit_planes(dem, replace(cfg, method="fast"), rng=1)
+    ok = a.fitted & b.fitted & f.fitted
+
+    def cls(p):
+        return (p.slope_rad > th.slope_rad) * 1 + (p.roughness_m > th.roughness_m) * 2
+
+    def agree(p, q):
+        return ((np.abs(p.slope_deg - q.slope_deg) < 0.5)[ok].mean(), (cls(p) == cls(q))[ok].mean())
+
+    s_self, c_self = agree(a, b)
+    s_fast, c_fast = agree(a, f)
+    assert s_fast >= s_self - 0.01 and c_fast >= c_self - 0.005
+    assert c_fast > (0.90 if name == "steep" else 0.98)
+
+
+def test_fast_config_validation():
+    with pytest.raises(ValueError, match="method"):
+        PlaneFitConfig(method="turbo")
+    with pytest.raises(ValueError, match="footprint_shape='square'"):
+        PlaneFitConfig(method="fast", footprint_shape="disk")

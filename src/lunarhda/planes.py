@@ -98,6 +98,31 @@ class PlaneFitConfig:
         ``n_g`` of eq. 12 (default straight down).
     max_draws_factor : int
         Triples drawn at most per cell, as a multiple of ``t``.
+    refine_steps : int
+        Inlier selections with a least-squares refit after LMedS. 1 (default) is eq. 10
+        followed by one refit, as in the thesis and in Rousseeuw & Leroy's reweighted
+        least squares. More are concentration steps (rescale on the current plane,
+        reselect, refit; stop when the inlier count repeats): with few trials (eq. 8
+        gives 4) and large windows the single refit depends on which triples were drawn,
+        the iterated one much less (see ``benchmarks/bench_fullres.py``).
+    method : {"exact", "fast"}
+        ``"exact"``: LMedS on every window point (the thesis's algorithm). ``"fast"``:
+        least-squares planes from summed-area tables everywhere, LMedS on a strided
+        sub-grid of the window only where the window holds outliers or is not planar
+        (``fit_planes_fast``; square footprint and ``roughness="cell"`` only).
+    fast_max_points : int
+        Largest sub-grid the fast method scores LMedS on (stride chosen to fit).
+    fast_outlier_m : float or None
+        Smallest deviation (m) that makes a cell an outlier (default 1 mm); above it a
+        cell is an outlier when its orthogonal deviation from its own window's plane
+        exceeds ``cutoff`` robust standard deviations of that window (eq. 10's rule).
+    fast_iterations : int
+        Rounds of (fit with the outliers left out, find the outliers again).
+    fast_planarity_deg : float
+        A window whose plane differs from any of its four half-size quadrant planes by
+        more than this holds a slope break and gets LMedS.
+    fast_full_refine : bool
+        After the subsampled LMedS, run the concentration steps on the whole window.
     """
 
     footprint_m: float = 5.0
@@ -111,6 +136,13 @@ class PlaneFitConfig:
     roughness: str = "cell"
     gravity: tuple[float, float, float] = (0.0, 0.0, -1.0)
     max_draws_factor: int = 10
+    refine_steps: int = 1
+    method: str = "exact"
+    fast_max_points: int = 300
+    fast_outlier_m: float | None = None
+    fast_iterations: int = 4
+    fast_planarity_deg: float = 1.0
+    fast_full_refine: bool = True
 
     def __post_init__(self):
         positive("footprint_m", self.footprint_m)
@@ -127,6 +159,16 @@ class PlaneFitConfig:
         if g.shape != (3,) or not np.isfinite(g).all() or not np.linalg.norm(g) > 0:
             raise ValueError(f"gravity must be a non-zero finite 3-vector, got {self.gravity!r}")
         positive_int("max_draws_factor", self.max_draws_factor, 1)
+        positive_int("refine_steps", self.refine_steps, 1)
+        one_of("method", self.method, ("exact", "fast"))
+        positive_int("fast_max_points", self.fast_max_points, 9)
+        if self.fast_outlier_m is not None:
+            positive("fast_outlier_m", self.fast_outlier_m)
+        positive_int("fast_iterations", self.fast_iterations, 1)
+        positive("fast_planarity_deg", self.fast_planarity_deg)
+        if self.method == "fast" and (self.footprint_shape != "square" or self.roughness != "cell"):
+            raise ValueError("method='fast' needs footprint_shape='square' and roughness='cell', got "
+                             f"{self.footprint_shape!r} and {self.roughness!r}")
 
     @property
     def trials(self) -> int:
@@ -219,6 +261,8 @@ def _prepare(dem, config, rng):
 def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None) -> SmoothPlanes:
     """LMedS smooth plane, slope and roughness for every cell (numba kernel).
 
+    With ``config.method == "fast"`` this is ``fit_planes_fast``.
+
     Parameters
     ----------
     dem : Dem
@@ -231,12 +275,90 @@ def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None) ->
     -------
     SmoothPlanes
     """
+    if isinstance(config, PlaneFitConfig) and config.method == "fast":
+        return fit_planes_fast(dem, config, rng)
     off_r, off_c, hw, min_points, key, g = _prepare(dem, config, rng)
     t = config.trials
     out = _k.lmeds_grid(dem.z_m, dem.cell_size_m, off_r, off_c, t, t * config.max_draws_factor,
                         key, _SCALES[config.scale], float(config.cutoff), min_points, g,
-                        _ROUGH[config.roughness])
+                        _ROUGH[config.roughness], config.refine_steps)
     return SmoothPlanes(*out, half_width=hw, cell_size_m=dem.cell_size_m, n_trials=t)
+
+
+def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fast"),
+                    rng=None) -> SmoothPlanes:
+    """Full-resolution smooth planes: O(1) least squares, LMedS only where needed.
+
+    1. Every window's orthogonal least-squares plane from summed-area tables of the
+       point moments (``core.fastplanes.box_planes``): cost independent of the footprint.
+    2. Cells that stick out of their own window's plane by more than ``cutoff`` robust
+       standard deviations (rocks, holes) are outliers: they are left out of the sums
+       and the planes fitted again, ``fast_iterations`` rounds at most. This is eq. 10's
+       inlier selection, decided once per cell for all windows instead of per window.
+    3. Windows that are not one plane (a half-size quadrant plane tilted more than
+       ``fast_planarity_deg`` from the window's: a slope break, whose two faces are each
+       other's outliers) get LMedS with the same triples, scale and concentration steps
+       as ``fit_planes``, scored on a strided sub-grid of at most ``fast_max_points``
+       points, then refined on the whole window (``fast_full_refine``).
+
+    Agreement with ``fit_planes`` (exact) is tested on the built-in terrains: slope
+    within 0.5 deg and the same hazard class on at least 99.5 % of cells.
+    ``n_inliers`` counts sub-grid points where LMedS ran and all points elsewhere.
+    """
+    from scipy import ndimage
+
+    from .core import fastplanes as _f
+
+    if config.method != "fast":
+        config = PlaneFitConfig(**{**config.__dict__, "method": "fast"})
+    off_r, off_c, hw, min_points, key, g = _prepare(dem, config, rng)
+    Z = dem.z_m
+    s = dem.cell_size_m
+    exclude = np.zeros(Z.shape, dtype=np.bool_)
+    floor = config.fast_outlier_m if config.fast_outlier_m is not None else 1e-3
+    for _ in range(config.fast_iterations):
+        normal, z_s, slope, dev, rms, n_pts, status = _f.box_planes(Z, s, hw, min_points, g, exclude)
+        fitted = status == _k.OK
+        with np.errstate(invalid="ignore", divide="ignore"):
+            # the LMedS inlier rule of eq. 10 with each cell's own window as the sample:
+            # orthogonal deviation against cutoff x the window's (outlier-free) RMS
+            thr = np.maximum(config.cutoff * (1.0 + 5.0 / np.maximum(n_pts - 3, 1)) * rms, floor)
+            new = fitted & (dev * normal[:, :, 2] > thr)
+        if np.array_equal(new, exclude):
+            break
+        exclude = new
+    hw2 = max(1, hw // 2)
+    half_planes = _f.box_planes(Z, s, hw2, 3, g, exclude)
+    half, z_half = half_planes[0], half_planes[1]
+    disagree = _f.quadrant_disagreement(normal, half, hw2)
+    with np.errstate(invalid="ignore"):
+        robust = fitted & (disagree > np.deg2rad(config.fast_planarity_deg))
+    rr, cc = np.nonzero(robust)
+    t = config.trials
+    stride = max(1, int(math.ceil(math.sqrt(off_r.size / config.fast_max_points))))
+    # points used where the fit stayed least-squares: the window's cells minus outliers
+    n_in = np.where(fitted, n_pts - _window_count(exclude, hw), 0).astype(np.int32)
+    sub_min = max(4, min(min_points, ((2 * (hw // stride) + 1) ** 2) // 2))
+    _f.lmeds_robust(Z, s, hw, stride, rr.astype(np.int64), cc.astype(np.int64), t,
+                    t * config.max_draws_factor, key, _SCALES[config.scale], float(config.cutoff),
+                    sub_min, g, config.refine_steps, config.fast_full_refine, half, z_half, hw2,
+                    normal, z_s, slope, dev, n_in, status)
+    out = SmoothPlanes(normal, z_s, slope, dev, n_pts, n_in, status, hw, s, t)
+    object.__setattr__(out, "robust_mask", robust)
+    object.__setattr__(out, "outlier_mask", exclude)
+    return out
+
+
+def _window_count(mask: np.ndarray, hw: int) -> np.ndarray:
+    """Number of True cells in every (2 hw + 1)^2 window (clipped at the edges)."""
+    S = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1))
+    S[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0), axis=1)
+    rows, cols = mask.shape
+    r0 = np.clip(np.arange(rows) - hw, 0, rows)
+    r1 = np.clip(np.arange(rows) + hw + 1, 0, rows)
+    c0 = np.clip(np.arange(cols) - hw, 0, cols)
+    c1 = np.clip(np.arange(cols) + hw + 1, 0, cols)
+    return (S[r1][:, c1] - S[r0][:, c1] - S[r1][:, c0] + S[r0][:, c0]).astype(np.int64)
 
 
 def fit_planes_reference(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(),
@@ -297,21 +419,28 @@ def fit_planes_reference(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(),
                 status[r, c] = _k.DEGENERATE
                 continue
             med, nv, d = best
-            if config.scale == "thesis":
-                thr2 = 1.4826 * (1.0 + 5.0 / (t - 3)) * med
-            else:
-                thr2 = (config.cutoff * 1.4826 * (1.0 + 5.0 / (n - 3)) * np.sqrt(med)) ** 2
-            thr2 = max(thr2, 1e-18)
-            inl = (P @ nv + d) ** 2 <= thr2
-            n_in[r, c] = int(inl.sum())
-            if inl.sum() >= 3:
+            prev = -1
+            for step in range(config.refine_steps):
+                if step > 0:
+                    med = np.partition((P @ nv + d) ** 2, n // 2)[n // 2]
+                if config.scale == "thesis":
+                    thr2 = 1.4826 * (1.0 + 5.0 / (t - 3)) * med
+                else:
+                    thr2 = (config.cutoff * 1.4826 * (1.0 + 5.0 / (n - 3)) * np.sqrt(med)) ** 2
+                thr2 = max(thr2, 1e-18)
+                inl = (P @ nv + d) ** 2 <= thr2
+                n_in[r, c] = int(inl.sum())
+                if inl.sum() < 3 or inl.sum() == prev:
+                    break
+                prev = int(inl.sum())
                 Q = P[inl]
                 cen = Q.mean(axis=0)
                 w, V = np.linalg.eigh((Q - cen).T @ (Q - cen))
                 # a simple smallest eigenvalue defines the plane; a repeated one does not
-                if w[1] - w[0] > 1e-10 * max(w[2], 1e-300) and abs(V[2, 0]) > 1e-12:
-                    nv = V[:, 0]
-                    d = -nv @ cen
+                if not (w[1] - w[0] > 1e-10 * max(w[2], 1e-300) and abs(V[2, 0]) > 1e-12):
+                    break
+                nv = V[:, 0]
+                d = -nv @ cen
             if nv[2] < 0:
                 nv, d = -nv, -d
             normal[r, c] = nv

@@ -18,6 +18,11 @@ def njit(*args, parallel: bool = False, **kwargs):
 
     fastmath stays off on purpose: NaN marks unknown cells everywhere, and
     fastmath lets LLVM assume that no NaN exists.
+
+    Developers: numba's on-disk cache is invalidated by the timestamp of the file that
+    defines a kernel, not by the files of the kernels it calls. After editing a kernel
+    that another module's kernel calls (``core.lmeds`` is called from
+    ``core.fastplanes``), delete the caches: ``find src -name '*.nb[ic]' -delete``.
     """
     kwargs.setdefault("cache", True)
     kwargs.setdefault("nogil", True)

@@ -60,11 +60,11 @@ def kth_smallest(a: np.ndarray, n: int, k: int) -> float:
 
 
 @njit
-def _fit_window(px, py, pz, npts, res, work, state, n_trials, max_draws,
-                scale_form, cutoff):
-    """LMedS + least-squares refit on one window of ``npts`` local points.
+def lmeds_search(px, py, pz, npts, work, state, n_trials, max_draws):
+    """Best of ``n_trials`` random non-degenerate triples by median squared residual.
 
-    Returns (nx, ny, nz, d, n_inliers, ok) with the unit normal oriented up.
+    Returns (nx, ny, nz, d, med, good): the plane (unit normal), its median squared
+    residual, and how many triples were scored (0 = no valid triple).
     """
     best_med = math.inf
     bnx = 0.0
@@ -109,31 +109,51 @@ def _fit_window(px, py, pz, npts, res, work, state, n_trials, max_draws,
         if med < best_med:
             best_med = med
             bnx, bny, bnz, bd = nx, ny, nz, d
-    if good == 0:
-        return 0.0, 0.0, 1.0, 0.0, 0, False
+    return bnx, bny, bnz, bd, best_med, good
 
-    if scale_form == SCALE_THESIS:
-        thr2 = 1.4826 * (1.0 + 5.0 / (n_trials - 3)) * best_med
-    else:
-        sigma = 1.4826 * (1.0 + 5.0 / (npts - 3)) * math.sqrt(best_med)
-        thr2 = (cutoff * sigma) ** 2
-    thr2 = max(thr2, _MIN_THRESHOLD_M * _MIN_THRESHOLD_M)
 
-    # least-squares (orthogonal) refit on the inliers of eq. 10
-    n_in = 0
-    sx = 0.0
-    sy = 0.0
-    sz = 0.0
-    for m in range(npts):
-        r = bnx * px[m] + bny * py[m] + bnz * pz[m] + bd
-        res[m] = r * r
-        if r * r <= thr2:
-            n_in += 1
-            sx += px[m]
-            sy += py[m]
-            sz += pz[m]
-    fnx, fny, fnz, fd = bnx, bny, bnz, bd
-    if n_in >= 3:
+@njit
+def refine_plane(px, py, pz, npts, res, work, nx, ny, nz, d, med, n_trials,
+                 scale_form, cutoff, refine_steps):
+    """Inlier selection (eq. 9-10) and orthogonal least-squares refits from a plane.
+
+    ``med`` is the median squared residual of the starting plane. Step 1 is eq. 10 and
+    one refit; further steps rescale on the current plane (concentration steps) and stop
+    when the inlier count repeats. Returns (nx, ny, nz, d, n_inliers), normal up.
+    """
+    h = npts // 2
+    fnx, fny, fnz, fd = nx, ny, nz, d
+    n_in = npts
+    prev = -1
+    for step in range(refine_steps):
+        if step > 0:
+            # concentration step: the scale of the current plane, then refit again
+            for m in range(npts):
+                r = fnx * px[m] + fny * py[m] + fnz * pz[m] + fd
+                work[m] = r * r
+            med = kth_smallest(work, npts, h)
+        if scale_form == SCALE_THESIS:
+            thr2 = 1.4826 * (1.0 + 5.0 / (n_trials - 3)) * med
+        else:
+            sigma = 1.4826 * (1.0 + 5.0 / (npts - 3)) * math.sqrt(med)
+            thr2 = (cutoff * sigma) ** 2
+        thr2 = max(thr2, _MIN_THRESHOLD_M * _MIN_THRESHOLD_M)
+        # least-squares (orthogonal) refit on the inliers of eq. 10
+        n_in = 0
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        for m in range(npts):
+            r = fnx * px[m] + fny * py[m] + fnz * pz[m] + fd
+            res[m] = r * r
+            if r * r <= thr2:
+                n_in += 1
+                sx += px[m]
+                sy += py[m]
+                sz += pz[m]
+        if n_in < 3 or n_in == prev:
+            break
+        prev = n_in
         cx = sx / n_in
         cy = sy / n_in
         cz = sz / n_in
@@ -155,18 +175,37 @@ def _fit_window(px, py, pz, npts, res, work, state, n_trials, max_draws,
                 cyz += dy * dz
                 czz += dz * dz
         vx, vy, vz, lam, ok = smallest_eigvec_sym3(cxx, cxy, cxz, cyy, cyz, czz)
-        if ok and abs(vz) > 1e-12:
-            fnx, fny, fnz = vx, vy, vz
-            fd = -(vx * cx + vy * cy + vz * cz)
+        if not (ok and abs(vz) > 1e-12):
+            break
+        fnx, fny, fnz = vx, vy, vz
+        fd = -(vx * cx + vy * cy + vz * cz)
     if fnz < 0.0:
         fnx, fny, fnz, fd = -fnx, -fny, -fnz, -fd
-    return fnx, fny, fnz, fd, n_in, True
+    return fnx, fny, fnz, fd, n_in
+
+
+
+
+@njit
+def _fit_window(px, py, pz, npts, res, work, state, n_trials, max_draws,
+                scale_form, cutoff, refine_steps):
+    """LMedS + least-squares refit on one window of ``npts`` local points.
+
+    Returns (nx, ny, nz, d, n_inliers, ok) with the unit normal oriented up.
+    """
+    nx, ny, nz, d, med, good = lmeds_search(px, py, pz, npts, work, state, n_trials, max_draws)
+    if good == 0:
+        return 0.0, 0.0, 1.0, 0.0, 0, False
+    nx, ny, nz, d, n_in = refine_plane(px, py, pz, npts, res, work, nx, ny, nz, d, med,
+                                       n_trials, scale_form, cutoff, refine_steps)
+    return nx, ny, nz, d, n_in, True
 
 
 @njit(parallel=True)
 def lmeds_grid(Z: np.ndarray, s: float, off_r: np.ndarray, off_c: np.ndarray,
                n_trials: int, max_draws: int, key: int, scale_form: int,
-               cutoff: float, min_points: int, g: np.ndarray, rough_mode: int):
+               cutoff: float, min_points: int, g: np.ndarray, rough_mode: int,
+               refine_steps: int = 1):
     """Smooth plane, slope and roughness for every cell of a DEM.
 
     Parameters
@@ -193,6 +232,9 @@ def lmeds_grid(Z: np.ndarray, s: float, off_r: np.ndarray, off_c: np.ndarray,
         Unit gravity vector ``n_g`` of eq. 12.
     rough_mode : int
         ``ROUGH_CELL`` (eq. 13) or ``ROUGH_MAX``.
+    refine_steps : int
+        Inlier selection + least-squares refits: 1 is the thesis's single refit; more
+        are concentration steps that stop when the inlier count repeats.
 
     Returns
     -------
@@ -242,7 +284,8 @@ def lmeds_grid(Z: np.ndarray, s: float, off_r: np.ndarray, off_c: np.ndarray,
                 continue
             state = cell_stream(key, r * cols + c)
             nx, ny, nz, d, n_in, ok = _fit_window(px, py, pz, npts, res, work, state,
-                                                   n_trials, max_draws, scale_form, cutoff)
+                                                   n_trials, max_draws, scale_form, cutoff,
+                                                   refine_steps)
             if not ok:
                 status[r, c] = DEGENERATE
                 continue
