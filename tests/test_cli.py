@@ -67,6 +67,13 @@ def test_scan_then_designate_round_trip(demo_dir, tmp_path):
     assert json.loads((tmp_path / "c" / "result.json").read_text())["target"] == rec["target"]
     assert main(["designate", str(demo_dir / "dem.tif"), "--out", str(tmp_path / "d")]) == 0
     assert (tmp_path / "d" / "cost.png").exists()
+    # the full-resolution method and concentration steps from the command line
+    assert main(["designate", str(pts), "--out", str(tmp_path / "f"), "--gsd", "0.875", "--method",
+                 "fast", "--refine-steps", "5", "--no-figures"]) == 0
+    fast = json.loads((tmp_path / "f" / "result.json").read_text())
+    assert fast["parameters"]["lmeds"]["method"] == "fast"
+    assert fast["parameters"]["lmeds"]["refine_steps"] == 5
+    assert 62 <= fast["target"]["x"] <= 80 and 41 <= fast["target"]["y"] <= 59
 
 
 def test_designate_real_lidar_dem(tmp_path):

@@ -59,13 +59,20 @@ def _add_hda_options(p):
                    help="DTNR/DTNS cost form (default %(default)s)")
     p.add_argument("--scale", choices=("rousseeuw", "thesis"), default="rousseeuw",
                    help="LMedS robust scale: Rousseeuw & Leroy, or eq. 9-10 as printed")
+    p.add_argument("--method", choices=("exact", "fast"), default="exact",
+                   help="smooth planes: LMedS on every window point, or the full-resolution "
+                        "method (least squares from summed-area tables, LMedS where needed)")
+    p.add_argument("--refine-steps", type=_num(int, 1, lo_open=False), default=1, metavar="N",
+                   help="inlier selections + refits after LMedS (1 = the thesis; more = "
+                        "concentration steps)")
     p.add_argument("--seed", type=_num(int, 0, lo_open=False), default=0,
                    help="seed of every random draw (default %(default)s)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
 def _hda_config(a, gsd=None) -> HdaConfig:
-    return HdaConfig(planes=PlaneFitConfig(footprint_m=a.footprint, scale=a.scale),
+    return HdaConfig(planes=PlaneFitConfig(footprint_m=a.footprint, scale=a.scale, method=a.method,
+                                           refine_steps=a.refine_steps),
                      thresholds=HazardThresholds.from_degrees(a.slope_tol, a.roughness_tol),
                      strategy=a.strategy, distance_form=a.distance_form, gsd_m=gsd)
 

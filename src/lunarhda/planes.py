@@ -331,8 +331,12 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     half_planes = _f.box_planes(Z, s, hw2, 3, g, exclude)
     half, z_half = half_planes[0], half_planes[1]
     disagree = _f.quadrant_disagreement(normal, half, hw2)
+    # a quadrant's normal is noisy: its LS tilt error is about rms / sqrt(sum dx^2), with
+    # sum dx^2 = n m^2 s^2 (m^2 - 1) / 12 over an m x m quadrant; allow 4 of those
+    m = 2 * hw2 + 1
+    noise_rad = rms / (s * np.sqrt(m * m * (m * m - 1) / 12.0))
     with np.errstate(invalid="ignore"):
-        robust = fitted & (disagree > np.deg2rad(config.fast_planarity_deg))
+        robust = fitted & (disagree > np.maximum(np.deg2rad(config.fast_planarity_deg), 4.0 * noise_rad))
     rr, cc = np.nonzero(robust)
     t = config.trials
     stride = max(1, int(math.ceil(math.sqrt(off_r.size / config.fast_max_points))))
