@@ -195,12 +195,54 @@ def cmd_scan(a) -> int:
     return 0
 
 
+CAMERA_FORMATS = (".pcd", ".png")
+LAS_FORMATS = (".las", ".laz")
+
+
+def _read_any(a):
+    """(points in the sensor frame and units, kind, unit_m, default level mode, dropped)."""
+    from .io import DEM_FORMATS, read_points
+    from .readers import Intrinsics, depth_to_points, read_depth_image, read_intrinsics, read_las, read_pcd
+
+    path = a.input
+    ext = os.path.splitext(path)[1].lower()
+    depth_flags = [a.fx, a.fy, a.cx, a.cy]
+    if not os.path.exists(path):
+        raise ValueError(f"file not found: {path}")
+    if ext == ".png" or (ext in DEM_FORMATS and (a.intrinsics or any(v is not None for v in depth_flags))):
+        if a.intrinsics:
+            k = read_intrinsics(a.intrinsics)
+        elif all(v is not None for v in depth_flags):
+            k = Intrinsics(a.fx, a.fy, a.cx, a.cy, a.depth_scale)
+        else:
+            raise ValueError(f"depth image {path} needs intrinsics: --intrinsics FILE or --fx --fy --cx --cy")
+        pts = depth_to_points(read_depth_image(path), k)
+        kind, unit, level = "depth_image", 1.0, "camera-down"
+    elif ext == ".pcd":
+        pts, _ = read_pcd(path)
+        kind, unit, level = "pcd", 1.0, "camera-down"
+    elif ext in LAS_FORMATS:
+        pts, unit = read_las(path)
+        kind, level = "las", "none"
+    else:
+        pc = read_points(path)
+        return pc.points, "points", 1.0, "none", pc.n_dropped
+    good = np.isfinite(pts).all(axis=1)
+    return np.ascontiguousarray(pts[good]), kind, unit, level, int((~good).sum())
+
+
 def cmd_designate(a) -> int:
-    from .io import DEM_FORMATS, OutputDir, read_dem, read_points, write_json
+    from .io import DEM_FORMATS, OutputDir, read_dem, write_json
+    from .level import camera_down_to_terrain, estimate_level_frame
 
     ext = os.path.splitext(a.input)[1].lower()
     cfg = _hda_config(a, gsd=a.gsd)
-    if ext in DEM_FORMATS:
+    is_depth = a.intrinsics or any(v is not None for v in (a.fx, a.fy, a.cx, a.cy))
+    frame = None
+    unit = 1.0
+    if ext in DEM_FORMATS and not is_depth:
+        if a.level not in (None, "none"):
+            raise ValueError(f"--level {a.level} applies to point clouds, not to the DEM {a.input}")
         dem = read_dem(a.input)
         kind = "dem"
         if a.gsd is not None and not np.isclose(a.gsd, dem.cell_size_m):
@@ -210,27 +252,53 @@ def cmd_designate(a) -> int:
         else:
             res = run_hda(dem, cfg, rng=a.seed)
         dropped = 0
+        level_pts = None
     else:
-        pc = read_points(a.input)
-        kind = "points"
-        dropped = pc.n_dropped
-        if dropped and pc.points.shape[0] < MIN_POINTS:
-            raise ValueError(f"point cloud too small: {pc.points.shape[0]} points left after dropping "
-                             f"{dropped} rows with NaN or infinite coordinates, need at least {MIN_POINTS}")
+        pts, kind, unit, default_level, dropped = _read_any(a)
+        if pts.shape[0] < MIN_POINTS:
+            extra = (f" left after dropping {dropped} rows with NaN or infinite coordinates"
+                     if dropped else "")
+            raise ValueError(f"point cloud too small: {pts.shape[0]} points{extra}, need at least {MIN_POINTS}")
         if dropped:
             print(f"{PROG}: warning: dropped {dropped} rows with NaN or infinite coordinates "
-                  f"from {a.input} ({pc.points.shape[0]} left)", file=sys.stderr)
-        res = run_hda_points(pc.points, cfg, rng=a.seed)
+                  f"from {a.input} ({pts.shape[0]} left)", file=sys.stderr)
+        pts_m = pts * unit
+        mode = a.level or default_level
+        if mode == "camera-down":
+            frame = camera_down_to_terrain()
+        elif mode == "estimate":
+            frame = estimate_level_frame(pts_m, a.seed, threshold_m=a.ground_threshold)
+        level_pts = frame.apply(pts_m) if frame is not None else pts_m
+        res = run_hda_points(level_pts, cfg, rng=a.seed)
     record = res.to_record()
-    record["input"] = {"path": os.path.abspath(a.input), "kind": kind, "rows_dropped": dropped}
+    d = res.designation
+    if d.ok and (frame is not None or unit != 1.0):
+        lv = np.array([d.x_m, d.y_m, d.z_m])
+        back = (frame.invert(lv[None])[0] if frame is not None else lv) / unit
+        record["target_level_m"] = record["target"]
+        record["target"] = {"x": float(back[0]), "y": float(back[1]), "z": float(back[2])}
+    record["input"] = {"path": os.path.abspath(a.input), "kind": kind, "rows_dropped": dropped,
+                       "unit_m": unit,
+                       "frame": ("terrain" if frame is None else
+                                 "level frame estimated from the dominant ground plane" if frame.estimated
+                                 else "camera looking straight down: (x, -y, -z)")}
+    if frame is not None:
+        record["level_frame"] = frame.to_record()
     with OutputDir(a.out) as stage:
         files = _write_maps(stage, res)
         if not a.no_figures:
             from .plotting import save_figures
-            files += save_figures(stage.path, res, points=pc.points if kind == "points" else None)
+            files += save_figures(stage.path, res, points=level_pts)
         write_json(stage.file("result.json"), record)
         files.append("result.json")
-    print(_summary(res, f"\nwrote {len(files)} files to {os.path.abspath(a.out)}"))
+    note = ""
+    if frame is not None and frame.estimated:
+        note = (f"\nlevel      estimated from the ground plane ({100 * frame.ground_inlier_fraction:.0f} % of "
+                f"points, sensor tilted {frame.tilt_deg:.1f} deg from straight down)")
+    if d.ok and "target_level_m" in record:
+        t = record["target"]
+        note += f"\ninput frame target x = {t['x']:.4f}  y = {t['y']:.4f}  z = {t['z']:.4f}"
+    print(_summary(res, note + f"\nwrote {len(files)} files to {os.path.abspath(a.out)}"))
     return 0
 
 
@@ -333,7 +401,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_scan)
 
     g = sub.add_parser("designate", help="hazard maps and landing point from points or a DEM")
-    g.add_argument("input", help="point cloud (.npy N x 3, .csv x,y,z, .ply) or DEM GeoTIFF")
+    g.add_argument("input", help="point cloud (.npy N x 3, .csv x,y,z, .ply, .pcd, .las/.laz), "
+                                 "depth image (.png/.tif with intrinsics) or DEM GeoTIFF")
+    g.add_argument("--level", choices=("none", "camera-down", "estimate"), default=None,
+                   help="sensor frame to terrain frame: as is, a camera looking straight down "
+                        "(default for .pcd and depth images), or estimated from the ground plane")
+    g.add_argument("--ground-threshold", type=_num(float, 0), default=0.01, metavar="M",
+                   help="inlier distance of the ground-plane fit (--level estimate)")
+    g.add_argument("--intrinsics", default=None, metavar="FILE",
+                   help="depth-camera intrinsics (.json, .yaml or OpenNI .xml)")
+    for k in ("fx", "fy", "cx", "cy"):
+        g.add_argument(f"--{k}", type=_num(float, None if k in ("cx", "cy") else 0), default=None,
+                       metavar="PX", help=f"depth-camera {k} in pixels (instead of --intrinsics)")
+    g.add_argument("--depth-scale", type=_num(float, 0), default=0.001, metavar="M",
+                   help="metres per depth unit (default %(default)s)")
     g.add_argument("--out", required=True, help="output directory")
     g.add_argument("--gsd", type=_num(float, 0), default=None, metavar="M",
                    help="grid spacing, m (default: mean point spacing, or the DEM's)")
