@@ -157,6 +157,16 @@ def test_designate_real_kinect_frame_picks_open_floor(tmp_path):
     assert rec["target"]["z"] > 0.6
 
 
+def test_designate_pcd_default_camera_down_frame(tmp_path):
+    # without --level the camera is taken to look straight down: (x, -y, -z)
+    out = tmp_path / "d"
+    assert main(["designate", FRAME + ".pcd", "--out", str(out), "--footprint", "0.2",
+                 "--slope-tol", "10", "--roughness-tol", "0.02", "--gsd", "0.02", "--no-figures"]) == 0
+    rec = json.loads((out / "result.json").read_text())
+    assert rec["level_frame"]["estimated"] is False and "straight down" in rec["input"]["frame"]
+    assert rec["level_frame"]["ground_inlier_fraction"] is None
+
+
 def test_designate_real_laz_and_depth_errors(tmp_path, capsys):
     out = tmp_path / "a"
     assert main(["designate", os.path.join(DATA, "earth", "autzen_trim.laz"), "--out", str(out),

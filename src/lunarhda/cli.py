@@ -224,6 +224,11 @@ def _read_any(a):
     elif ext in LAS_FORMATS:
         pts, unit = read_las(path)
         kind, level = "las", "none"
+    elif ext in (".bag", ".db3", ".mcap") or os.path.isdir(path):
+        from .rosbag import read_bag_points
+
+        pts, info = read_bag_points(path, a.topic, a.index, a.time_ns)
+        kind, unit, level = f"rosbag {info['topic']} #{info['index']} t={info['timestamp_ns']} ns", 1.0, "camera-down"
     else:
         pc = read_points(path)
         return pc.points, "points", 1.0, "none", pc.n_dropped
@@ -264,7 +269,19 @@ def cmd_designate(a) -> int:
                   f"from {a.input} ({pts.shape[0]} left)", file=sys.stderr)
         pts_m = pts * unit
         mode = a.level or default_level
-        if mode == "camera-down":
+        if a.pose is not None:
+            from .level import LevelFrame
+            from .sensors import R_BODY_CAMERA, rotation_rpy
+
+            if default_level != "camera-down":
+                raise ValueError(f"--pose applies to camera data (.pcd, depth images, bags), not to {a.input}")
+            if a.level not in (None, "camera-down"):
+                raise ValueError(f"--pose gives the frame; it cannot be combined with --level {a.level}")
+            x, y, z, r, pch, yw = a.pose
+            R = rotation_rpy(np.deg2rad(r), np.deg2rad(pch), np.deg2rad(yw)) @ R_BODY_CAMERA
+            frame = LevelFrame(R, np.array([x, y, z]), False,
+                               tilt_deg=float(np.degrees(np.arccos(np.clip(-R[2, 2], -1, 1)))))
+        elif mode == "camera-down":
             frame = camera_down_to_terrain()
         elif mode == "estimate":
             frame = estimate_level_frame(pts_m, a.seed, threshold_m=a.ground_threshold)
@@ -281,7 +298,8 @@ def cmd_designate(a) -> int:
                        "unit_m": unit,
                        "frame": ("terrain" if frame is None else
                                  "level frame estimated from the dominant ground plane" if frame.estimated
-                                 else "camera looking straight down: (x, -y, -z)")}
+                                 else "given sensor pose (camera looking down at zero attitude)"
+                                 if a.pose is not None else "camera looking straight down: (x, -y, -z)")}
     if frame is not None:
         record["level_frame"] = frame.to_record()
     with OutputDir(a.out) as stage:
@@ -311,6 +329,16 @@ def _safe_zone(text):
         raise argparse.ArgumentTypeError(f"expected 4 finite numbers x0,y0,x1,y1, got {text!r}")
     if not (v[2] > v[0] and v[3] > v[1]):
         raise argparse.ArgumentTypeError(f"need x1 > x0 and y1 > y0, got {text!r}")
+    return v
+
+
+def _pose(text):
+    try:
+        v = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,z,roll,pitch,yaw, got {text!r}") from None
+    if len(v) != 6 or not all(np.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected 6 finite numbers x,y,z,roll,pitch,yaw, got {text!r}")
     return v
 
 
@@ -374,6 +402,26 @@ def cmd_montecarlo(a) -> int:
     return 0
 
 
+def cmd_experiment(a) -> int:
+    from .experiment import run_experiment
+
+    t0 = time.perf_counter()
+    res = run_experiment(a.out, strategies=a.strategy, runs=a.runs, seed=a.seed)
+    lines = [f"lunarhda experiment: {len(a.strategy)} strategies x {a.runs} run(s) in "
+             f"{time.perf_counter() - t0:.1f} s -> {os.path.abspath(a.out)}",
+             f"{'strategy':<14}{'run':>4}  {'touchdown x, y [m]':<20}{'error m':>8}{'slope deg':>10}"
+             f"{'rock m':>8}  safe"]
+    for r in res["runs"]:
+        td = r["touchdown"]
+        lines.append(f"{r['strategy']:<14}{r['run']:>4}  "
+                     + (f"{td[0]:6.2f}, {td[1]:6.2f}      " if td else "no safe site        ")
+                     + (f"{r['position_error_m']:8.3f}{r['true_slope_deg']:10.1f}{r['max_rock_height_m']:8.3f}"
+                        if td else f"{'':26}")
+                     + f"  {'yes' if r['safe'] else 'NO'}")
+    print("\n".join(lines))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Lidar-based hazard detection and avoidance for planetary landing")
     p.add_argument("--version", action="version", version=f"{PROG} {__version__}")
@@ -415,6 +463,13 @@ def build_parser() -> argparse.ArgumentParser:
                        metavar="PX", help=f"depth-camera {k} in pixels (instead of --intrinsics)")
     g.add_argument("--depth-scale", type=_num(float, 0), default=0.001, metavar="M",
                    help="metres per depth unit (default %(default)s)")
+    g.add_argument("--pose", type=_pose, default=None, metavar="x,y,z,roll,pitch,yaw",
+                   help="sensor pose in the terrain frame (m, degrees; Z-Y-X), for camera data: "
+                        "at zero attitude the camera looks straight down, image right = +x")
+    g.add_argument("--topic", default=None, help="PointCloud2 topic of a ROS bag")
+    g.add_argument("--index", type=int, default=0, help="message index on the topic (default 0)")
+    g.add_argument("--time-ns", type=int, default=None, metavar="NS",
+                   help="take the message nearest this bag time instead")
     g.add_argument("--out", required=True, help="output directory")
     g.add_argument("--gsd", type=_num(float, 0), default=None, metavar="M",
                    help="grid spacing, m (default: mean point spacing, or the DEM's)")
@@ -445,6 +500,14 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--distance-form", choices=("inverse", "linear"), default="inverse")
     m.add_argument("--no-progress", action="store_true")
     m.set_defaults(func=cmd_montecarlo)
+
+    e = sub.add_parser("experiment", help="the quadrotor TOF-camera HDA experiment (chapter 4), simulated")
+    e.add_argument("--strategy", type=_strategies, default=tuple(STRATEGIES), metavar="all|S,S",
+                   help="strategies to fly (default all)")
+    e.add_argument("--runs", type=_num(int, 1, lo_open=False), default=1)
+    e.add_argument("--seed", type=_num(int, 0, lo_open=False), default=0)
+    e.add_argument("--out", required=True, help="output directory")
+    e.set_defaults(func=cmd_experiment)
     return p
 
 

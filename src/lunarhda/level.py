@@ -49,9 +49,13 @@ class LevelFrame:
         return (points - self.offset) @ self.rotation
 
     def to_record(self) -> dict:
+        def num(v):
+            return None if not np.isfinite(v) else float(v)
+
         return {"estimated": self.estimated, "rotation": self.rotation.tolist(),
-                "offset_m": self.offset.tolist(), "ground_inlier_fraction": self.ground_inlier_fraction,
-                "tilt_deg": self.tilt_deg}
+                "offset_m": self.offset.tolist(),
+                "ground_inlier_fraction": num(self.ground_inlier_fraction),
+                "tilt_deg": num(self.tilt_deg)}
 
 
 _DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])

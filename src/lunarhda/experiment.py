@@ -1,0 +1,241 @@
+"""The quadrotor HDA experiment of thesis chapter 4, as a closed-loop simulation.
+
+Surface model (Table 4.1): 2.75 m x 2.13 m at 5 mm, rocks of 0.20, 0.14 and 0.11 m
+(diameters; hemispheres) over the upper two thirds, and a smooth 13 deg slant without
+rocks over the lower third. Mission: take off, hover 2 m above the model's centre,
+capture one SR4000 frame with the pose measured by motion capture, run the HDA (0.2 m
+footprint, 10 deg and 0.02 m), fly to the designated cell, descend and touch down.
+Touchdown assessment on the true surface: position error to the target, true slope and
+largest rock height under the footprint, safe against the tolerances.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import as_rng, positive_int
+from .hazards import STRATEGIES, HazardThresholds
+from .pipeline import HdaConfig, run_hda_points
+from .planes import PlaneFitConfig
+from .quadrotor import Quadrotor, QuadrotorParams
+from .sensors import SR4000, TofCamera, capture
+from .terrain import Dem, add_rocks
+from .truth import touchdown_truth
+
+__all__ = ["surface_model", "MissionResult", "fly_mission", "run_experiment"]
+
+MODEL_X_M, MODEL_Y_M = 2.75, 2.13
+THRESHOLDS = HazardThresholds.from_degrees(10.0, 0.02)
+FOOTPRINT_M = 0.2
+
+
+def surface_model(cell_size_m: float = 0.005) -> Dem:
+    """The lunar surface model of Table 4.1 (deterministic layout), z = 0 on the flat."""
+    nx = int(round(MODEL_X_M / cell_size_m)) + 1
+    ny = int(round(MODEL_Y_M / cell_size_m)) + 1
+    y = cell_size_m * np.arange(ny)
+    third = MODEL_Y_M / 3.0
+    # the slant: the lower third rises at 13 deg towards the model's lower edge
+    z = np.tile(np.tan(np.deg2rad(13.0)) * np.clip(third - y, 0.0, None)[:, None], (1, nx))
+    dem = Dem(z, cell_size_m)
+    rocks = [  # (x, y, diameter)
+        (0.35, 1.85, 0.20), (1.05, 1.25, 0.20), (2.35, 1.05, 0.20),
+        (0.55, 1.05, 0.14), (1.60, 1.80, 0.14), (2.05, 1.55, 0.14), (1.45, 0.95, 0.14),
+        (0.25, 1.35, 0.11), (0.95, 1.95, 0.11), (1.95, 0.90, 0.11), (2.55, 1.90, 0.11),
+        (1.25, 1.60, 0.11), (0.75, 1.55, 0.11),
+    ]
+    c = np.array([(a, b) for a, b, _ in rocks])
+    d = np.array([dd for _, _, dd in rocks])
+    return add_rocks(dem, c, d, shape="hemisphere")
+
+
+@dataclass(frozen=True)
+class MissionResult:
+    """One flight."""
+
+    strategy: str
+    status: str
+    target_xy_m: tuple[float, float] | None
+    touchdown_xy_m: tuple[float, float] | None
+    error_m: float
+    true_slope_deg: float
+    max_rock_height_m: float
+    safe: bool
+    flight_time_s: float
+    trajectory: np.ndarray          # (K, 4): t, x, y, z
+    hda: object                     # HdaResult
+    frame_points: np.ndarray        # (N, 3) TOF points in the level frame
+
+
+def _ground(dem: Dem):
+    s = dem.cell_size_m
+
+    def z(x, y):
+        c = min(max((x - dem.origin_m[0]) / s, 0.0), dem.shape[1] - 1.001)
+        r = min(max((y - dem.origin_m[1]) / s, 0.0), dem.shape[0] - 1.001)
+        c0, r0 = int(c), int(r)
+        q, p = c - c0, r - r0
+        zz = dem.z_m
+        return ((1 - p) * (1 - q) * zz[r0, c0] + p * (1 - q) * zz[r0 + 1, c0]
+                + (1 - p) * q * zz[r0, c0 + 1] + p * q * zz[r0 + 1, c0 + 1])
+    return z
+
+
+def fly_mission(dem: Dem, strategy: str, rng=None, *, camera: TofCamera = SR4000,
+                altitude_m: float = 2.0, params: QuadrotorParams = QuadrotorParams(),
+                gsd_m: float = 0.02) -> MissionResult:
+    """Take off, hover, capture, designate, fly there, land; assess on the truth."""
+    rng = as_rng(rng)
+    ground = _ground(dem)
+    cx, cy = 0.5 * MODEL_X_M, 0.5 * MODEL_Y_M
+    home = (cx, -0.4, 0.0)                      # the pad beside the model
+    q = Quadrotor(home, params, rng=rng)
+    trace: list = [(0.0, *home)]
+    hover = np.array([cx, cy, altitude_m])
+    q.fly_to(hover, tol_m=0.02, settle_s=1.0, timeout_s=20.0, trace=trace)
+    frame = capture(dem, camera, q.pose(), rng, measured_pose=q.measured_pose())
+    pts = frame.points_world[np.isfinite(frame.points_world).all(axis=1)]
+    cfg = HdaConfig(planes=PlaneFitConfig(footprint_m=FOOTPRINT_M), thresholds=THRESHOLDS,
+                    strategy=strategy, gsd_m=gsd_m)
+    hda = run_hda_points(pts, cfg, rng)
+    d = hda.designation
+    if not d.ok:
+        q.fly_to(np.array([home[0], home[1], 0.3]), timeout_s=20.0, trace=trace)
+        return MissionResult(strategy, "no_safe_site", None, None, math.nan, math.nan, math.nan,
+                             False, q.t, np.array(trace), hda, pts)
+    tgt = np.array([d.x_m, d.y_m])
+    q.fly_to(np.array([tgt[0], tgt[1], altitude_m]), tol_m=0.02, settle_s=1.0, timeout_s=20.0, trace=trace)
+    # descend at 0.3 m/s by lowering the set point below the surface until contact
+    z_sp = altitude_m
+    while not q.landed and q.t < 120.0:
+        z_sp = max(z_sp - 0.3 * params.dt_s, ground(tgt[0], tgt[1]) - 0.2)
+        q.step(np.array([tgt[0], tgt[1], z_sp]), 0.0, ground)
+        if int(q.t / params.dt_s) % 10 == 0:
+            trace.append((q.t, *q.p))
+    trace.append((q.t, *q.p))
+    td = (float(q.p[0]), float(q.p[1]))
+    tt = touchdown_truth(dem, td[0], td[1], FOOTPRINT_M, THRESHOLDS)
+    return MissionResult(strategy, "landed" if q.landed else "timeout", (float(tgt[0]), float(tgt[1])), td,
+                         float(np.hypot(td[0] - tgt[0], td[1] - tgt[1])), tt.slope_deg,
+                         tt.max_deviation_m, bool(tt.safe and q.landed), q.t, np.array(trace), hda, pts)
+
+
+def _plots(out_dir, dem, results):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"ls": "tab:red", "ls+dtnr": "tab:orange", "ls+dtns": "tab:cyan", "ls+dtnr+dtns": "tab:green"}
+    s = dem.cell_size_m
+    ext = (-s / 2, dem.extent_m[1] + s / 2, -s / 2, dem.extent_m[3] + s / 2)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 5))
+    im = a1.imshow(dem.z_m, origin="lower", extent=ext, cmap="terrain")
+    fig.colorbar(im, ax=a1, shrink=0.8).set_label("z [m]")
+    for r in results:
+        tr = r.trajectory
+        a1.plot(tr[:, 1], tr[:, 2], color=colours.get(r.strategy, "k"), lw=1, alpha=0.7)
+        if r.touchdown_xy_m:
+            a1.plot(*r.touchdown_xy_m, marker="o" if r.safe else "x", ms=8, mec="k",
+                    color=colours.get(r.strategy, "k"), ls="none")
+        a2.plot(tr[:, 2], tr[:, 3], color=colours.get(r.strategy, "k"), lw=1, alpha=0.7)
+    for st, c in colours.items():
+        a1.plot([], [], color=c, label=st)
+    a1.legend(fontsize=8, loc="upper right")
+    a1.set_title("Top view: trajectories and touchdowns (o safe, x unsafe)")
+    a1.set_xlabel("x [m]")
+    a1.set_ylabel("y [m]")
+    a1.set_xlim(-0.2, MODEL_X_M + 0.2)
+    a1.set_ylim(-0.6, MODEL_Y_M + 0.2)
+    a1.set_aspect("equal")
+    a2.plot(dem.y_m, dem.z_m[:, dem.shape[1] // 2], color="k", lw=2, label="surface (x = centre)")
+    a2.set_title("Side view (y, z)")
+    a2.set_xlabel("y [m]")
+    a2.set_ylabel("z [m]")
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "trajectories.png"), dpi=100)
+    plt.close(fig)
+
+    r0 = results[0]
+    fig, ax = plt.subplots(figsize=(6.4, 5))
+    p = r0.frame_points
+    sc = ax.scatter(p[:, 0], p[:, 1], c=p[:, 2], s=1, cmap="terrain")
+    fig.colorbar(sc, ax=ax).set_label("z [m]")
+    ax.set_title("SR4000 frame at 2 m (level frame)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "tof_points.png"), dpi=100)
+    plt.close(fig)
+
+    firsts = {}
+    for r in results:
+        firsts.setdefault(r.strategy, r)
+    fig, axes = plt.subplots(1, len(firsts), figsize=(4.6 * len(firsts), 4), squeeze=False)
+    for ax, (st, r) in zip(axes[0], firsts.items()):
+        h = r.hda
+        x0, x1, y0, y1 = h.dem.extent_m
+        g = h.dem.cell_size_m
+        im = ax.imshow(h.maps.integrated, origin="lower", extent=(x0 - g / 2, x1 + g / 2, y0 - g / 2, y1 + g / 2),
+                       vmin=0, vmax=1)
+        if r.target_xy_m:
+            ax.plot(*r.target_xy_m, marker="*", ms=14, mfc="red", mec="w", ls="none")
+        ax.set_title(f"{st}: integrated cost")
+        ax.set_aspect("equal")
+        fig.colorbar(im, ax=ax, shrink=0.8).set_label("cost [-]")
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "cost_maps.png"), dpi=90)
+    plt.close(fig)
+    return ["trajectories.png", "tof_points.png", "cost_maps.png"]
+
+
+def run_experiment(out_dir: str, strategies=tuple(STRATEGIES), runs: int = 1, seed: int = 0) -> dict:
+    """Fly every strategy ``runs`` times; write summary.json, summary.md and the plots."""
+    from .io import OutputDir, write_json
+
+    positive_int("runs", runs, 1)
+    dem = surface_model()
+    results = []
+    for run in range(runs):
+        for si, st in enumerate(strategies):
+            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, si)))
+            results.append(fly_mission(dem, st, rng))
+    rows = [{"run": i // len(strategies), "strategy": r.strategy, "status": r.status,
+             "target": r.target_xy_m, "touchdown": r.touchdown_xy_m,
+             "position_error_m": None if math.isnan(r.error_m) else r.error_m,
+             "true_slope_deg": None if math.isnan(r.true_slope_deg) else r.true_slope_deg,
+             "max_rock_height_m": None if math.isnan(r.max_rock_height_m) else r.max_rock_height_m,
+             "safe": r.safe, "flight_time_s": r.flight_time_s} for i, r in enumerate(results)]
+    by = {}
+    for st in strategies:
+        rs = [r for r in results if r.strategy == st]
+        by[st] = {"runs": len(rs), "safe": sum(r.safe for r in rs),
+                  "safe_rate": sum(r.safe for r in rs) / len(rs),
+                  "mean_error_m": float(np.nanmean([r.error_m for r in rs])) if any(
+                      np.isfinite(r.error_m) for r in rs) else None}
+    md = ["# lunarhda quadrotor HDA experiment (thesis chapter 4, simulated)", "",
+          f"Surface model of Table 4.1, SR4000 at 2 m (range noise 0.01 m, Gaussian-filtered), "
+          f"footprint {FOOTPRINT_M} m, tolerances 10 deg / 0.02 m; {runs} run(s) per strategy, seed {seed}.", "",
+          "| strategy | run | touchdown x, y [m] | error [m] | true slope [deg] | max rock/step [m] | safe |",
+          "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        td = row["touchdown"]
+        md.append(f"| {row['strategy']} | {row['run']} | "
+                  + (f"{td[0]:.2f}, {td[1]:.2f}" if td else "no safe site") + " | "
+                  + (f"{row['position_error_m']:.3f}" if row["position_error_m"] is not None else "–") + " | "
+                  + (f"{row['true_slope_deg']:.1f}" if row["true_slope_deg"] is not None else "–") + " | "
+                  + (f"{row['max_rock_height_m']:.3f}" if row["max_rock_height_m"] is not None else "–")
+                  + f" | {'yes' if row['safe'] else 'NO'} |")
+    md += ["", "| strategy | safe touchdowns |", "|---|---|"]
+    md += [f"| {st} | {v['safe']} / {v['runs']} |" for st, v in by.items()]
+    with OutputDir(out_dir) as stage:
+        files = _plots(stage.path, dem, results)
+        write_json(stage.file("summary.json"), {"runs": rows, "by_strategy": by, "seed": seed})
+        with open(stage.file("summary.md"), "w") as fh:
+            fh.write("\n".join(md) + "\n")
+    return {"runs": rows, "by_strategy": by, "files": files + ["summary.json", "summary.md"]}
