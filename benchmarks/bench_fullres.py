@@ -141,6 +141,28 @@ def side_by_side(args):
           f"~{per * 1024 ** 2 / 60:.0f} min; lunarhda fast planes {tf:.2f} s: {per * 1024 ** 2 / tf:.0f}x")
 
 
+def fusion(args):
+    """Frames of a descending lander fused into one map; per-frame update cost."""
+    from lunarhda.fusion import DemAccumulator
+
+    ref = table31_scenario(0).dem
+    acc = DemAccumulator((5.0, 5.0), (226, 226), 0.4)
+    cfg = PlaneFitConfig(footprint_m=5.0)
+    hda(Dem(np.zeros((64, 64)), 0.4), cfg)
+    times, splat = [], []
+    for k, alt in enumerate(np.linspace(600.0, 300.0, 8)):
+        lid = LidarConfig(altitude_m=float(alt), samples=128)
+        f = scan(ref, lid, k)
+        t0 = time.perf_counter()
+        acc.add(f.points)
+        d = hda(acc.dem(), cfg)
+        times.append(time.perf_counter() - t0)
+        splat.append(acc.last_update_ms)
+    print(f"  8 frames of 128^2 rays (600 -> 300 m) fused on a 226^2 map at 0.4 m: per-frame update "
+          f"(splat + planes + costs + designation) median {statistics.median(times) * 1e3:.1f} ms "
+          f"(splat {statistics.median(splat):.2f} ms); final target ({d.x_m:.1f}, {d.y_m:.1f}) m")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=10)
@@ -158,6 +180,8 @@ def main():
         memory(a)
     print("side by side:")
     side_by_side(a)
+    print("multi-frame fusion:")
+    fusion(a)
 
 
 if __name__ == "__main__":
