@@ -320,26 +320,29 @@ def cmd_designate(a) -> int:
     return 0
 
 
+def _floats(names: str):
+    """argparse type: ``len(names.split(','))`` finite comma-separated numbers."""
+    n = len(names.split(","))
+
+    def parse(text):
+        try:
+            v = tuple(float(t) for t in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {names}, got {text!r}") from None
+        if len(v) != n or not all(np.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"expected {n} finite numbers {names}, got {text!r}")
+        return v
+    return parse
+
+
 def _safe_zone(text):
-    try:
-        v = tuple(float(t) for t in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected x0,y0,x1,y1 in metres, got {text!r}") from None
-    if len(v) != 4 or not all(np.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"expected 4 finite numbers x0,y0,x1,y1, got {text!r}")
+    v = _floats("x0,y0,x1,y1")(text)
     if not (v[2] > v[0] and v[3] > v[1]):
         raise argparse.ArgumentTypeError(f"need x1 > x0 and y1 > y0, got {text!r}")
     return v
 
 
-def _pose(text):
-    try:
-        v = tuple(float(t) for t in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected x,y,z,roll,pitch,yaw, got {text!r}") from None
-    if len(v) != 6 or not all(np.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"expected 6 finite numbers x,y,z,roll,pitch,yaw, got {text!r}")
-    return v
+_pose = _floats("x,y,z,roll,pitch,yaw")
 
 
 def _strategies(text):
