@@ -108,7 +108,7 @@ def _summary(res: HdaResult, extra: str = "") -> str:
     lines.append(f"weights    terrain {w['terrain']:.3f}  dtnr {w['dtnr']:.3f}  dtns {w['dtns']:.3f}")
     lines.append("grid       %d x %d at %.3f m" % (res.dem.shape[0], res.dem.shape[1], res.dem.cell_size_m))
     lines.append("time [ms]  " + "  ".join(f"{k} {v:.1f}" for k, v in res.timings_ms.items())
-                 + "   (one cold run: includes loading the JIT cache; see benchmarks/)")
+                 + "   (one cold run: includes JIT compilation or cache loading; see benchmarks/)")
     return "\n".join(lines) + extra
 
 
