@@ -4,7 +4,7 @@ import itertools
 import numpy as np
 import pytest
 
-from lunarhda.designation import designate, eligible_cells
+from lunarhda.designation import eligible_cells
 from lunarhda.hazards import (HazardThresholds, distance_cost, distance_to_nearest,
                               get_strategy, hazard_maps, map_weights, terrain_cost)
 from lunarhda.pipeline import HdaConfig, run_hda

@@ -305,7 +305,6 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     within 0.5 deg and the same hazard class on at least 99.5 % of cells.
     ``n_inliers`` counts sub-grid points where LMedS ran and all points elsewhere.
     """
-    from scipy import ndimage
 
     from .core import fastplanes as _f
 

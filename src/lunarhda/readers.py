@@ -64,7 +64,7 @@ def _lzf(src, out):
             ln += 2
             if ref < 0 or op + ln > m:
                 return -1
-            for k in range(ln):  # byte by byte: the reference may overlap the output
+            for _ in range(ln):  # byte by byte: the reference may overlap the output
                 out[op] = out[ref]
                 op += 1
                 ref += 1

@@ -168,8 +168,6 @@ def _figures(out_dir, rows, scenarios) -> list[str]:
 
 def write_report(out_dir, summary, rows, scenarios, config) -> None:
     """``report.md``, ``report.html`` and the figures."""
-    from .io import write_json  # noqa: F401  (same atomic-writes module)
-
     tables = _tables(summary)
     finds = findings(summary)
     figs = _figures(out_dir, rows, scenarios)

@@ -30,7 +30,7 @@ import numpy as np
 from scipy import ndimage
 
 from ._validate import as_rng, in_range, one_of, positive
-from .terrain import Dem, SafeZone, Scenario, add_craters, add_mesa, add_rocks, add_roughness
+from .terrain import Dem, SafeZone, Scenario, add_craters, add_rocks, add_roughness
 
 __all__ = ["SCENARIOS", "THESIS_TABLE_3_2", "make_scenario", "golombek_rapp_diameters",
            "scenario_from_dem", "LOLA_PATH"]

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from ._validate import as_rng, in_range, non_negative, positive, positive_int
+from ._validate import as_rng, in_range, non_negative, positive_int
 from .core.raytrace import raytrace_bilinear
 from .terrain import Dem
 

@@ -93,7 +93,6 @@ def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
     rms = np.full((rows, cols), math.nan)
     n_points = np.zeros((rows, cols), np.int32)
     status = np.zeros((rows, cols), np.int8)
-    m = np.empty(10)
     for r in prange(rows):
         r0 = max(0, r - hw)
         r1 = min(rows, r + hw + 1)
