@@ -167,3 +167,17 @@ def test_cli_montecarlo_user_dem_and_errors(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert rc != 0 and len(err) == 1 and msg in err[0], (argv, err)
     assert not (tmp_path / "e").exists()
+
+
+def test_lander_dispersion_is_drawn_per_run_and_moves_the_true_touchdown():
+    from lunarhda.montecarlo import run_one
+
+    cfg = CampaignConfig((TerrainSpec("lunar-smooth"),), runs=2, strategies=("ls+dtnr+dtns",), seed=4,
+                         position_sigma_m=2.0, attitude_sigma_rad=float(np.deg2rad(0.05)))
+    a = run_one(cfg, 0, 0)[0]
+    b = run_one(cfg, 0, 0)[0]
+    c = run_one(cfg, 0, 1)[0]
+    assert a == b or all((a[k] == b[k]) or (a[k] != a[k] and b[k] != b[k]) for k in a if not k.startswith("t_"))
+    assert a["position_error_x_m"] != 0.0 and a["position_error_x_m"] != c["position_error_x_m"]
+    assert a["attitude_error_y_rad"] != 0.0
+    assert 0.2 < math.hypot(a["position_error_x_m"], a["position_error_y_m"]) < 10.0
