@@ -20,6 +20,7 @@ from ._validate import as_rng, positive_int
 from .hazards import STRATEGIES, HazardThresholds
 from .pipeline import HdaConfig, run_hda_points
 from .planes import PlaneFitConfig
+from .core.surface import bilinear_at
 from .quadrotor import Quadrotor, QuadrotorParams
 from .sensors import SR4000, TofCamera, capture
 from .terrain import Dem, add_rocks
@@ -71,16 +72,12 @@ class MissionResult:
 
 
 def _ground(dem: Dem):
-    s = dem.cell_size_m
+    """``(x, y) -> z`` of the true surface (bilinear), clamped to the model's edge."""
+    x_min, x_max, y_min, y_max = dem.extent_m
 
     def z(x, y):
-        c = min(max((x - dem.origin_m[0]) / s, 0.0), dem.shape[1] - 1.001)
-        r = min(max((y - dem.origin_m[1]) / s, 0.0), dem.shape[0] - 1.001)
-        c0, r0 = int(c), int(r)
-        q, p = c - c0, r - r0
-        zz = dem.z_m
-        return ((1 - p) * (1 - q) * zz[r0, c0] + p * (1 - q) * zz[r0 + 1, c0]
-                + (1 - p) * q * zz[r0, c0 + 1] + p * q * zz[r0 + 1, c0 + 1])
+        return bilinear_at(dem.z_m, dem.origin_m[0], dem.origin_m[1], dem.cell_size_m,
+                           min(max(x, x_min), x_max), min(max(y, y_min), y_max))
     return z
 
 

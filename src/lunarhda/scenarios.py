@@ -113,15 +113,9 @@ def _gentle_safe_zone(dem: Dem, zone: SafeZone, margin_m: float = 4.0) -> Dem:
     return dem.with_z(w * pl + (1.0 - w) * dem.z_m)
 
 
-def _outside_zone(zone, pts, radius):
-    dx = np.maximum(np.maximum(zone.x_min - pts[:, 0], pts[:, 0] - zone.x_max), 0.0)
-    dy = np.maximum(np.maximum(zone.y_min - pts[:, 1], pts[:, 1] - zone.y_max), 0.0)
-    return np.hypot(dx, dy) > radius
-
-
 def _rocks(dem, rng, zone, diameters, height_ratio=(0.3, 0.5)):
     c = rng.uniform(0.0, dem.extent_m[1], size=(diameters.size, 2))
-    keep = _outside_zone(zone, c, 0.5 * diameters + 0.5)
+    keep = zone.clear_of(c, 0.5 * diameters + 0.5)
     d, c = diameters[keep], c[keep]
     return add_rocks(dem, c, d, d * rng.uniform(*height_ratio, size=d.size),
                      axis_ratio=rng.uniform(0.6, 1.0, size=d.size),
@@ -148,11 +142,11 @@ def _steep(rng, n, s):
     d = np.maximum(np.abs(X - cx), np.abs(Y - cy))
     z = np.clip(np.tan(angle) * (radius - d), 0.0, None)
     centres = np.stack([cx.ravel(), cy.ravel()], axis=1)
-    z.ravel()[~_outside_zone(SAFE_ZONE, centres, 0.0)] = 0.0   # only the mound in the zone
+    z.ravel()[~SAFE_ZONE.clear_of(centres, 0.0)] = 0.0   # only the mound in the zone
     dem = add_roughness(Dem(z, s), rng, 0.01, 0.3)
     g = np.arange(0.5 * pitch, 100.0, pitch)
     lattice = np.array([(a, b) for a in g for b in g])
-    return dem, {"mounds": int(_outside_zone(SAFE_ZONE, lattice, 0.0).sum())}
+    return dem, {"mounds": int(SAFE_ZONE.clear_of(lattice, 0.0).sum())}
 
 
 def _rough(rng, n, s):
@@ -176,7 +170,7 @@ def _lunar(name, rng, n, s):
     dem = Dem(z, s)
     cr = rng.uniform(0.0, 100.0, size=(p["craters"], 2))
     cd = rng.uniform(3.0, 10.0, size=p["craters"])
-    keep = _outside_zone(SAFE_ZONE, cr, 1.5 * cd)
+    keep = SAFE_ZONE.clear_of(cr, 1.5 * cd)
     dem = add_craters(dem, cr[keep], cd[keep])
     dem = add_roughness(dem, rng, p["rough_m"], 0.3)
     dem, k = _rocks(dem, rng, SAFE_ZONE, golombek_rapp_diameters(rng, 1e4, p["rock_k"], 0.3, 3.0))

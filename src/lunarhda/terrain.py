@@ -117,6 +117,13 @@ class SafeZone:
         y = np.asarray(y)
         return (x >= self.x_min) & (x <= self.x_max) & (y >= self.y_min) & (y <= self.y_max)
 
+    def clear_of(self, points_xy: np.ndarray, radius_m) -> np.ndarray:
+        """True for the points whose disc of ``radius_m`` (scalar or per point) stays out."""
+        pts = np.atleast_2d(np.asarray(points_xy, dtype=float))
+        dx = np.maximum(np.maximum(self.x_min - pts[:, 0], pts[:, 0] - self.x_max), 0.0)
+        dy = np.maximum(np.maximum(self.y_min - pts[:, 1], pts[:, 1] - self.y_max), 0.0)
+        return np.hypot(dx, dy) > radius_m
+
     def as_tuple(self) -> tuple[float, float, float, float]:
         return (self.x_min, self.y_min, self.x_max, self.y_max)
 
@@ -309,13 +316,6 @@ def add_roughness(dem: Dem, rng, sigma_m: float, correlation_m: float) -> Dem:
     return dem.with_z(dem.z_m + field_)
 
 
-def _outside(zone: SafeZone, pts: np.ndarray, margin: np.ndarray) -> np.ndarray:
-    """True for points whose disc of radius ``margin`` stays out of the zone."""
-    dx = np.maximum(np.maximum(zone.x_min - pts[:, 0], pts[:, 0] - zone.x_max), 0.0)
-    dy = np.maximum(np.maximum(zone.y_min - pts[:, 1], pts[:, 1] - zone.y_max), 0.0)
-    return np.hypot(dx, dy) > margin
-
-
 def table31_scenario(rng=0, *, size_m: float = 100.0, cell_size_m: float = 0.1) -> Scenario:
     """The single-shot scenario of thesis Table 3.1.
 
@@ -355,7 +355,7 @@ def table31_scenario(rng=0, *, size_m: float = 100.0, cell_size_m: float = 0.1) 
     # boulders big enough for the 0.875 m GSD to see, outside the safe zone only
     d = rock_population(rng, L * L, 0.02 / f ** 2, 1.2 * f, 4.0 * f, exponent=2.0)
     centres = rng.uniform(0.0, L, size=(d.size, 2))
-    keep = _outside(zone, centres, 0.5 * d)
+    keep = zone.clear_of(centres, 0.5 * d)
     d, centres = d[keep], centres[keep]
     dem = add_rocks(dem, centres, d, d * rng.uniform(0.3, 0.45, size=d.size),
                     axis_ratio=rng.uniform(0.6, 1.0, size=d.size),

@@ -5,12 +5,13 @@
    and their products), so the cost per cell does not grow with the footprint. It
    returns the plane, its RMS orthogonal residual, and the cell's deviation from its own
    plane.
-2. The caller flags windows that hold outliers (a cell deviating more than a threshold
-   from its window plane, found with a window maximum) or that are not planar (RMS too
-   high), and runs ``lmeds_subsampled`` on those only: LMedS as in ``core.lmeds`` but
-   scored and refitted on a strided sub-grid of the window (at most a few hundred
-   points instead of thousands). Where a window is clean, LMedS with its 2.5 sigma
-   refit keeps (almost) every point, so its plane is the least-squares plane.
+2. The caller (``planes.fit_planes_fast``) marks cells that stick out of their own
+   window's plane (rocks, holes) as outliers, leaves them out of the tables and fits
+   again (``exclude``); then compares every window's plane with its four half-size
+   quadrant planes (``quadrant_disagreement``) to find windows that are not one plane
+   (slope breaks), and runs ``lmeds_robust`` on those only: LMedS as in ``core.lmeds``,
+   scored on a strided sub-grid of the window with the least-squares planes as extra
+   candidates, then refined on the whole window.
 """
 from __future__ import annotations
 
