@@ -210,12 +210,16 @@ def test_fast_rejects_rocks_like_lmeds():
     assert ((fast.roughness_m > 0.3) == (exact.roughness_m > 0.3))[ok].mean() > 0.999
 
 
-@pytest.mark.parametrize("name", ["steep", "lunar-rough"])
-def test_fast_agrees_with_exact_as_well_as_exact_agrees_with_itself(name):
+@pytest.mark.parametrize("name,refine", [("steep", 1), ("rough", 1), ("lunar-steep", 1),
+                                         ("lunar-rough", 1), ("lunar-smooth", 1),
+                                         ("steep", 10), ("lunar-rough", 10)])
+def test_fast_agrees_with_exact_as_well_as_exact_agrees_with_itself(name, refine):
     # The reference LMedS draws random triples (t = 4 from eq. 8), so with a 5 m footprint
-    # at 0.1 m (51 x 51 cells) two seeds of the *exact* method disagree on a few percent of
-    # cells by more than 0.5 deg. The fast method must be at least as close to the exact
-    # one as the exact one is to itself, and agree on the hazard class of >= 90 / 98 %.
+    # at 0.1 m (51 x 51 cells) two seeds of the *exact* method disagree on many cells by
+    # more than 0.5 deg (a third to a half with one refit, a few percent with 10
+    # concentration steps). The fast method must be at least as close to the exact one
+    # as the exact one is to itself, and agree on the hazard class of >= 85 % (one
+    # refit: the exact method agrees with itself on 86-93 %) or 90 / 98 % (10 steps).
     from lunarhda.hazards import HazardThresholds
     from lunarhda.scenarios import make_scenario
 
@@ -223,7 +227,7 @@ def test_fast_agrees_with_exact_as_well_as_exact_agrees_with_itself(name):
     z = sc.dem.z_m[560:680, 600:720] + np.random.default_rng(0).normal(0, 0.02, (120, 120))
     dem = Dem(z, 0.1)
     th = HazardThresholds()
-    cfg = PlaneFitConfig(refine_steps=10)
+    cfg = PlaneFitConfig(refine_steps=refine)
     a = fit_planes(dem, cfg, rng=1)
     b = fit_planes(dem, cfg, rng=2)
     f = fit_planes(dem, replace(cfg, method="fast"), rng=1)
@@ -238,7 +242,7 @@ def test_fast_agrees_with_exact_as_well_as_exact_agrees_with_itself(name):
     s_self, c_self = agree(a, b)
     s_fast, c_fast = agree(a, f)
     assert s_fast >= s_self - 0.01 and c_fast >= c_self - 0.005
-    assert c_fast > (0.90 if name == "steep" else 0.98)
+    assert c_fast > (0.85 if refine == 1 else 0.90 if name == "steep" else 0.98)
 
 
 def test_fast_config_validation():

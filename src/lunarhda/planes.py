@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ._validate import as_rng, in_range, one_of, positive, positive_int
@@ -53,6 +54,7 @@ STATUS = {"ok": _k.OK, "unknown_centre": _k.UNKNOWN_CENTRE,
 _SCALES = {"rousseeuw": _k.SCALE_ROUSSEEUW, "thesis": _k.SCALE_THESIS}
 _ROUGH = {"cell": _k.ROUGH_CELL, "footprint_max": _k.ROUGH_MAX}
 _SHAPES = ("square", "disk")
+_ROBUST = ("consensus", "window")
 
 
 def n_trials_for(p_success: float, outlier_fraction: float) -> int:
@@ -122,7 +124,19 @@ class PlaneFitConfig:
         A window whose plane differs from any of its four half-size quadrant planes by
         more than this holds a slope break and gets LMedS.
     fast_full_refine : bool
-        After the subsampled LMedS, run the concentration steps on the whole window.
+        After the subsampled LMedS, run the concentration steps on the whole window
+        (``fast_robust="window"`` only).
+    fast_robust : {"consensus", "window"}
+        How the fast method fits the windows that need a robust fit. ``"consensus"``
+        (default): candidate planes shared by ``fast_tile`` x ``fast_tile`` blocks,
+        scored and refitted for every window in O(1) from summed-area tables
+        (``core.consensus``). ``"window"``: subsampled LMedS window by window.
+    fast_tile : int
+        Block side, cells, for ``fast_robust="consensus"``.
+    fast_consensus_points : int
+        The consensus scores and refits each window on a regular lattice of about this
+        many of its points at most (every ``k``-th row and column; 600 points give a
+        slope to about 0.03 deg at 2 cm noise over 5 m).
     """
 
     footprint_m: float = 5.0
@@ -143,6 +157,9 @@ class PlaneFitConfig:
     fast_iterations: int = 4
     fast_planarity_deg: float = 1.0
     fast_full_refine: bool = True
+    fast_robust: str = "consensus"
+    fast_tile: int = 16
+    fast_consensus_points: int = 600
 
     def __post_init__(self):
         positive("footprint_m", self.footprint_m)
@@ -166,6 +183,9 @@ class PlaneFitConfig:
             positive("fast_outlier_m", self.fast_outlier_m)
         positive_int("fast_iterations", self.fast_iterations, 1)
         positive("fast_planarity_deg", self.fast_planarity_deg)
+        one_of("fast_robust", self.fast_robust, _ROBUST)
+        positive_int("fast_tile", self.fast_tile, 2)
+        positive_int("fast_consensus_points", self.fast_consensus_points, 9)
         if self.method == "fast" and (self.footprint_shape != "square" or self.roughness != "cell"):
             raise ValueError("method='fast' needs footprint_shape='square' and roughness='cell', got "
                              f"{self.footprint_shape!r} and {self.roughness!r}")
@@ -306,6 +326,7 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     ``n_inliers`` counts sub-grid points where LMedS ran and all points elsewhere.
     """
 
+    from .core import consensus as _c
     from .core import fastplanes as _f
 
     if config.method != "fast":
@@ -313,21 +334,19 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     off_r, off_c, hw, min_points, key, g = _prepare(dem, config, rng)
     Z = dem.z_m
     s = dem.cell_size_m
+    nt = numba.get_num_threads()
     exclude = np.zeros(Z.shape, dtype=np.bool_)
     floor = config.fast_outlier_m if config.fast_outlier_m is not None else 1e-3
-    for _ in range(config.fast_iterations):
-        normal, z_s, slope, dev, rms, n_pts, status = _f.box_planes(Z, s, hw, min_points, g, exclude)
-        fitted = status == _k.OK
-        with np.errstate(invalid="ignore", divide="ignore"):
-            # the LMedS inlier rule of eq. 10 with each cell's own window as the sample:
-            # orthogonal deviation against cutoff x the window's (outlier-free) RMS
-            thr = np.maximum(config.cutoff * (1.0 + 5.0 / np.maximum(n_pts - 3, 1)) * rms, floor)
-            new = fitted & (dev * normal[:, :, 2] > thr)
+    for _ in range(config.fast_iterations - 1):
+        new = _f.box_outliers(Z, s, hw, min_points, exclude, float(config.cutoff), floor, nt)
         if np.array_equal(new, exclude):
             break
         exclude = new
+    normal, z_s, slope, dev, rms, n_pts, n_used, status = _f.box_planes(Z, s, hw, min_points, g,
+                                                                        exclude, nt)
+    fitted = status == _k.OK
     hw2 = max(1, hw // 2)
-    half_planes = _f.box_planes(Z, s, hw2, 3, g, exclude)
+    half_planes = _f.box_planes(Z, s, hw2, 3, g, exclude, nt)
     half, z_half = half_planes[0], half_planes[1]
     disagree = _f.quadrant_disagreement(normal, half, hw2)
     # a quadrant's normal is noisy: its LS tilt error is about rms / sqrt(sum dx^2), with
@@ -339,29 +358,50 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     rr, cc = np.nonzero(robust)
     t = config.trials
     stride = max(1, int(math.ceil(math.sqrt(off_r.size / config.fast_max_points))))
-    # points used where the fit stayed least-squares: the window's cells minus outliers
-    n_in = np.where(fitted, n_pts - _window_count(exclude, hw), 0).astype(np.int32)
-    sub_min = max(4, min(min_points, ((2 * (hw // stride) + 1) ** 2) // 2))
-    _f.lmeds_robust(Z, s, hw, stride, rr.astype(np.int64), cc.astype(np.int64), t,
-                    t * config.max_draws_factor, key, _SCALES[config.scale], float(config.cutoff),
-                    sub_min, g, config.refine_steps, config.fast_full_refine, half, z_half, hw2,
-                    normal, z_s, slope, dev, n_in, status)
+    # points used where the fit stayed least-squares: the window's known cells minus outliers
+    n_in = np.where(fitted, n_used, 0).astype(np.int32)
+    if config.fast_robust == "window":
+        sub_min = max(4, min(min_points, ((2 * (hw // stride) + 1) ** 2) // 2))
+        _f.lmeds_robust(Z, s, hw, stride, rr.astype(np.int64), cc.astype(np.int64), t,
+                        t * config.max_draws_factor, key, _SCALES[config.scale],
+                        float(config.cutoff), sub_min, g, config.refine_steps,
+                        config.fast_full_refine, half, z_half, hw2,
+                        normal, z_s, slope, dev, n_in, status)
+    else:
+        blocks = robust_blocks(robust, config.fast_tile)
+        # the consensus windows' points: every cell, or a lattice of at most about
+        # fast_consensus_points per window
+        cstride = max(1, int(math.floor(math.sqrt(off_r.size / config.fast_consensus_points))))
+        tau = np.full(blocks.shape[0], np.nan)
+        _c.consensus_planes(Z, s, hw, hw2, config.fast_tile, cstride, robust, blocks,
+                            _SCALES[config.scale], float(config.cutoff), t, g, half, z_half,
+                            normal, z_s, slope, dev, n_in, tau)
+        if config.refine_steps > 1:
+            # the consensus step is eq. 10 and one refit; further (concentration) steps
+            # are per window, from the consensus plane
+            _f.concentrate(Z, s, hw, stride, rr.astype(np.int64), cc.astype(np.int64), t,
+                           _SCALES[config.scale], float(config.cutoff), config.refine_steps - 1,
+                           config.fast_full_refine, g, normal, z_s, slope, dev, n_in)
     out = SmoothPlanes(normal, z_s, slope, dev, n_pts, n_in, status, hw, s, t)
     object.__setattr__(out, "robust_mask", robust)
     object.__setattr__(out, "outlier_mask", exclude)
     return out
 
 
-def _window_count(mask: np.ndarray, hw: int) -> np.ndarray:
-    """Number of True cells in every (2 hw + 1)^2 window (clipped at the edges)."""
-    S = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1))
-    S[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0), axis=1)
-    rows, cols = mask.shape
-    r0 = np.clip(np.arange(rows) - hw, 0, rows)
-    r1 = np.clip(np.arange(rows) + hw + 1, 0, rows)
-    c0 = np.clip(np.arange(cols) - hw, 0, cols)
-    c1 = np.clip(np.arange(cols) + hw + 1, 0, cols)
-    return (S[r1][:, c1] - S[r0][:, c1] - S[r1][:, c0] + S[r0][:, c0]).astype(np.int64)
+def robust_blocks(robust: np.ndarray, tile: int) -> np.ndarray:
+    """Blocks ``(B, 4)`` of ``r0, r1, c0, c1`` holding a True cell of ``robust``.
+
+    The map is cut evenly into ``ceil(rows / tile) x ceil(cols / tile)`` blocks of at
+    most ``tile`` cells a side (no sliver blocks at the edges: each block costs a
+    window-sized margin, whatever its size).
+    """
+    rows, cols = robust.shape
+    er = np.linspace(0, rows, -(-rows // tile) + 1).round().astype(np.int64)
+    ec = np.linspace(0, cols, -(-cols // tile) + 1).round().astype(np.int64)
+    cnt = np.add.reduceat(np.add.reduceat(robust.astype(np.int32), er[:-1], axis=0), ec[:-1], axis=1)
+    br, bc = np.nonzero(cnt)
+    return np.ascontiguousarray(np.column_stack([er[br], er[br + 1], ec[bc], ec[bc + 1]]),
+                                dtype=np.int64)
 
 
 def fit_planes_reference(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(),

@@ -20,119 +20,186 @@ import math
 import numpy as np
 
 from ._jit import njit, prange
-from .linalg3 import smallest_eigvec_sym3
+from .linalg3 import plane_eigvec_sym3
 from .lmeds import (DEGENERATE, OK, TOO_FEW_POINTS, UNKNOWN_CENTRE, kth_smallest,
                     lmeds_search, refine_plane)
 from .rng import cell_stream
 
 
-@njit(parallel=True)
-def _sat(Z: np.ndarray, z_ref: float, exclude: np.ndarray):
-    """Summed-area tables (rows+1, cols+1, 10) of N, x, y, z, xx, xy, yy, xz, yz, zz.
+@njit
+def _add_row(Z, exclude, r, z_ref, sign, V):
+    """Add (sign = 1) or remove (-1) row ``r``'s point moments to the column sums V."""
+    cols = Z.shape[1]
+    y = float(r)
+    for c in range(cols):
+        z = Z[r, c]
+        if not math.isfinite(z):
+            continue
+        V[c, 10] += sign
+        if exclude[r, c]:
+            continue
+        z = z - z_ref
+        x = float(c)
+        V[c, 0] += sign
+        V[c, 1] += sign * x
+        V[c, 2] += sign * y
+        V[c, 3] += sign * z
+        V[c, 4] += sign * x * x
+        V[c, 5] += sign * x * y
+        V[c, 6] += sign * y * y
+        V[c, 7] += sign * x * z
+        V[c, 8] += sign * y * z
+        V[c, 9] += sign * z * z
 
-    x = column index, y = row index (cells), z = Z - z_ref; unknown cells count zero.
-    Rows are accumulated in parallel, then columns.
+
+@njit
+def _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, r_start, r_end, full, cutoff, floor,
+               normal, z_s, slope, dev, rms, n_known, n_used, status, new_exclude):
+    """Rows ``[r_start, r_end)`` of ``box_planes`` / ``box_outliers``.
+
+    Sliding window sums: ``V`` holds, per column, the moments of the rows inside the
+    current window (one row enters and one leaves per step), and a prefix sum along
+    the row gives each window's moments. Everything lives in two rows of memory, so
+    the pass streams ``Z`` instead of reading a map-sized table.
     """
     rows, cols = Z.shape
-    S = np.zeros((rows + 1, cols + 1, 10))
-    for r in prange(rows):
-        acc = np.zeros(10)
-        y = float(r)
+    V = np.zeros((cols, 11))
+    P = np.zeros((cols + 1, 11))
+    for rr in range(max(0, r_start - hw), min(rows, r_start + hw + 1)):
+        _add_row(Z, exclude, rr, z_ref, 1.0, V)
+    for r in range(r_start, r_end):
+        if r > r_start:
+            if r + hw < rows:
+                _add_row(Z, exclude, r + hw, z_ref, 1.0, V)
+            if r - hw - 1 >= 0:
+                _add_row(Z, exclude, r - hw - 1, z_ref, -1.0, V)
         for c in range(cols):
-            z = Z[r, c]
-            if math.isfinite(z) and not exclude[r, c]:
-                z = z - z_ref
-                x = float(c)
-                acc[0] += 1.0
-                acc[1] += x
-                acc[2] += y
-                acc[3] += z
-                acc[4] += x * x
-                acc[5] += x * y
-                acc[6] += y * y
-                acc[7] += x * z
-                acc[8] += y * z
-                acc[9] += z * z
-            for k in range(10):
-                S[r + 1, c + 1, k] = acc[k]
-    for c in prange(cols + 1):
-        for r in range(1, rows + 1):
-            for k in range(10):
-                S[r, c, k] += S[r - 1, c, k]
-    return S
+            for k in range(11):
+                P[c + 1, k] = P[c, k] + V[c, k]
+        for c in range(cols):
+            if not math.isfinite(Z[r, c]):
+                if full:
+                    status[r, c] = UNKNOWN_CENTRE
+                continue
+            c0 = max(0, c - hw)
+            c1 = min(cols, c + hw + 1)
+            nk = P[c1, 10] - P[c0, 10]
+            n = P[c1, 0] - P[c0, 0]
+            if full:
+                n_known[r, c] = int(nk + 0.5)
+                n_used[r, c] = int(n + 0.5)
+            if nk < min_points or n < 3:
+                if full:
+                    status[r, c] = TOO_FEW_POINTS
+                continue
+            mx = (P[c1, 1] - P[c0, 1]) / n
+            my = (P[c1, 2] - P[c0, 2]) / n
+            mz = (P[c1, 3] - P[c0, 3]) / n
+            sxx = (P[c1, 4] - P[c0, 4]) / n - mx * mx
+            sxy = (P[c1, 5] - P[c0, 5]) / n - mx * my
+            syy = (P[c1, 6] - P[c0, 6]) / n - my * my
+            sxz = (P[c1, 7] - P[c0, 7]) / n - mx * mz
+            syz = (P[c1, 8] - P[c0, 8]) / n - my * mz
+            szz = (P[c1, 9] - P[c0, 9]) / n - mz * mz
+            vx, vy, vz, lam, ok = plane_eigvec_sym3(sxx * s * s, sxy * s * s, sxz * s,
+                                                    syy * s * s, syz * s, szz)
+            if not ok or abs(vz) <= 1e-12:
+                if full:
+                    status[r, c] = DEGENERATE
+                continue
+            if vz < 0:
+                vx, vy, vz = -vx, -vy, -vz
+            zl = mz - (vx * (c - mx) * s + vy * (r - my) * s) / vz
+            dv = abs(Z[r, c] - z_ref - zl)
+            rm = math.sqrt(max(lam, 0.0))
+            if full:
+                normal[r, c, 0] = vx
+                normal[r, c, 1] = vy
+                normal[r, c, 2] = vz
+                slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
+                z_s[r, c] = zl + z_ref
+                dev[r, c] = dv
+                rms[r, c] = rm
+            else:
+                # eq. 10 with the cell's own window as the sample: orthogonal deviation
+                # against cutoff x the window's (outlier-free) RMS, Rousseeuw's small-n factor
+                thr = max(cutoff * (1.0 + 5.0 / max(n - 3.0, 1.0)) * rm, floor)
+                new_exclude[r, c] = dv * vz > thr
+
+
+@njit
+def _mean_known(Z):
+    z_ref = 0.0
+    cnt = 0
+    rows, cols = Z.shape
+    for r in range(rows):
+        for c in range(cols):
+            if math.isfinite(Z[r, c]):
+                z_ref += Z[r, c]
+                cnt += 1
+    return z_ref / max(cnt, 1)
 
 
 @njit(parallel=True)
 def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
-               exclude: np.ndarray):
+               exclude: np.ndarray, n_threads: int):
     """Orthogonal least-squares plane of every window (clipped at the map edge).
 
     Cells marked in ``exclude`` (outliers) take no part in any window's fit, but get
-    a plane, slope and deviation of their own like every other cell.
+    a plane, slope and deviation of their own like every other cell. The window sums
+    slide along the rows (``_box_chunk``), one chunk of rows per thread.
 
     Returns
     -------
     normal : (rows, cols, 3); z_smooth : (rows, cols), m; slope : rad;
     dev : (rows, cols), m, ``|Z - Z_s|`` at the cell (eq. 13 for the LS plane);
     rms : (rows, cols), m, RMS orthogonal residual of the window;
-    n_points : int32; status : int8
+    n_known : int32, known cells in the window; n_used : int32, those not excluded;
+    status : int8 (``TOO_FEW_POINTS`` when fewer than ``min_points`` are known)
     """
     rows, cols = Z.shape
-    z_ref = 0.0
-    cnt = 0
-    for r in range(rows):
-        for c in range(cols):
-            if math.isfinite(Z[r, c]):
-                z_ref += Z[r, c]
-                cnt += 1
-    z_ref = z_ref / max(cnt, 1)
-    S = _sat(Z, z_ref, exclude)
+    z_ref = _mean_known(Z)
     normal = np.full((rows, cols, 3), math.nan)
     z_s = np.full((rows, cols), math.nan)
     slope = np.full((rows, cols), math.nan)
     dev = np.full((rows, cols), math.nan)
     rms = np.full((rows, cols), math.nan)
-    n_points = np.zeros((rows, cols), np.int32)
+    n_known = np.zeros((rows, cols), np.int32)
+    n_used = np.zeros((rows, cols), np.int32)
     status = np.zeros((rows, cols), np.int8)
-    for r in prange(rows):
-        r0 = max(0, r - hw)
-        r1 = min(rows, r + hw + 1)
-        for c in range(cols):
-            if not math.isfinite(Z[r, c]):
-                status[r, c] = UNKNOWN_CENTRE
-                continue
-            c0 = max(0, c - hw)
-            c1 = min(cols, c + hw + 1)
-            n = S[r1, c1, 0] - S[r0, c1, 0] - S[r1, c0, 0] + S[r0, c0, 0]
-            n_points[r, c] = int(n + 0.5)
-            if n < min_points:
-                status[r, c] = TOO_FEW_POINTS
-                continue
-            mx = (S[r1, c1, 1] - S[r0, c1, 1] - S[r1, c0, 1] + S[r0, c0, 1]) / n
-            my = (S[r1, c1, 2] - S[r0, c1, 2] - S[r1, c0, 2] + S[r0, c0, 2]) / n
-            mz = (S[r1, c1, 3] - S[r0, c1, 3] - S[r1, c0, 3] + S[r0, c0, 3]) / n
-            sxx = (S[r1, c1, 4] - S[r0, c1, 4] - S[r1, c0, 4] + S[r0, c0, 4]) / n - mx * mx
-            sxy = (S[r1, c1, 5] - S[r0, c1, 5] - S[r1, c0, 5] + S[r0, c0, 5]) / n - mx * my
-            syy = (S[r1, c1, 6] - S[r0, c1, 6] - S[r1, c0, 6] + S[r0, c0, 6]) / n - my * my
-            sxz = (S[r1, c1, 7] - S[r0, c1, 7] - S[r1, c0, 7] + S[r0, c0, 7]) / n - mx * mz
-            syz = (S[r1, c1, 8] - S[r0, c1, 8] - S[r1, c0, 8] + S[r0, c0, 8]) / n - my * mz
-            szz = (S[r1, c1, 9] - S[r0, c1, 9] - S[r1, c0, 9] + S[r0, c0, 9]) / n - mz * mz
-            vx, vy, vz, lam, ok = smallest_eigvec_sym3(sxx * s * s, sxy * s * s, sxz * s,
-                                                       syy * s * s, syz * s, szz)
-            if not ok or abs(vz) <= 1e-12:
-                status[r, c] = DEGENERATE
-                continue
-            if vz < 0:
-                vx, vy, vz = -vx, -vy, -vz
-            normal[r, c, 0] = vx
-            normal[r, c, 1] = vy
-            normal[r, c, 2] = vz
-            slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
-            zl = mz - (vx * (c - mx) * s + vy * (r - my) * s) / vz
-            z_s[r, c] = zl + z_ref
-            dev[r, c] = abs(Z[r, c] - z_ref - zl)
-            rms[r, c] = math.sqrt(max(lam, 0.0))
-    return normal, z_s, slope, dev, rms, n_points, status
+    dummy = np.zeros((1, 1), np.bool_)
+    nch = max(1, min(n_threads, rows // (2 * hw + 1)))
+    for k in prange(nch):
+        _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, k * rows // nch,
+                   (k + 1) * rows // nch, True, 0.0, 0.0, normal, z_s, slope, dev, rms,
+                   n_known, n_used, status, dummy)
+    return normal, z_s, slope, dev, rms, n_known, n_used, status
+
+
+@njit(parallel=True)
+def box_outliers(Z: np.ndarray, s: float, hw: int, min_points: int, exclude: np.ndarray,
+                 cutoff: float, floor: float, n_threads: int) -> np.ndarray:
+    """Cells that stick out of their own window's plane, fitted without ``exclude``.
+
+    A cell is an outlier when its orthogonal deviation from its window's
+    least-squares plane exceeds ``max(cutoff (1 + 5/(n - 3)) rms, floor)`` (eq. 10's
+    rule with the window's RMS as the scale). Only the mask is written: the rounds of
+    ``planes.fit_planes_fast`` need nothing else.
+    """
+    rows, cols = Z.shape
+    z_ref = _mean_known(Z)
+    out = np.zeros((rows, cols), np.bool_)
+    f2 = np.zeros((1, 1))
+    f3 = np.zeros((1, 1, 3))
+    i4 = np.zeros((1, 1), np.int32)
+    i1 = np.zeros((1, 1), np.int8)
+    g = np.zeros(3)
+    nch = max(1, min(n_threads, rows // (2 * hw + 1)))
+    for k in prange(nch):
+        _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, k * rows // nch,
+                   (k + 1) * rows // nch, False, cutoff, floor, f3, f2, f2, f2, f2, i4, i4,
+                   i1, out)
+    return out
 
 
 @njit(parallel=True)
@@ -273,6 +340,57 @@ def lmeds_robust(Z: np.ndarray, s: float, hw: int, stride: int, cells_r: np.ndar
             nx, ny, nz, d, n_in = refine_plane(px, py, pz, npts, res, work, nx, ny, nz, d, med,
                                                n_trials, scale_form, cutoff, refine_steps)
         status[r, c] = OK
+        n_inliers[r, c] = n_in
+        normal[r, c, 0] = nx
+        normal[r, c, 1] = ny
+        normal[r, c, 2] = nz
+        slope[r, c] = math.acos(min(1.0, abs(nx * g[0] + ny * g[1] + nz * g[2])))
+        zl = -d / nz
+        z_s[r, c] = zc + zl
+        rough[r, c] = abs(zl)
+
+
+@njit(parallel=True)
+def concentrate(Z: np.ndarray, s: float, hw: int, stride: int, cells_r: np.ndarray,
+                cells_c: np.ndarray, n_trials: int, scale_form: int, cutoff: float,
+                steps: int, full_refine: bool, g: np.ndarray,
+                normal: np.ndarray, z_s: np.ndarray, slope: np.ndarray,
+                rough: np.ndarray, n_inliers: np.ndarray):
+    """Concentration steps from each listed cell's current plane (in place).
+
+    ``steps`` rounds of (rescale on the current plane, reselect the inliers of eq. 10,
+    refit) on a strided sub-grid of the window, then (``full_refine``) ``steps`` more
+    on the whole window; each stops early when the inlier count repeats.
+    """
+    K = (2 * hw + 1) ** 2
+    for i in prange(cells_r.shape[0]):
+        r = cells_r[i]
+        c = cells_c[i]
+        nx = normal[r, c, 0]
+        if not math.isfinite(nx):
+            continue
+        ny = normal[r, c, 1]
+        nz = normal[r, c, 2]
+        zc = Z[r, c]
+        # the plane through (0, 0, z_s - Z) in the window's local frame
+        d = -nz * (z_s[r, c] - zc)
+        px = np.empty(K)
+        py = np.empty(K)
+        pz = np.empty(K)
+        res = np.empty(K)
+        work = np.empty(K)
+        n_in = n_inliers[r, c]
+        for k in range(2 if full_refine and stride > 1 else 1):
+            st = stride if k == 0 else 1
+            npts = _gather(Z, r, c, hw, st, px, py, pz)
+            if npts < 4:
+                break
+            for m in range(npts):
+                px[m] *= s
+                py[m] *= s
+            med = _median_sq(px, py, pz, npts, work, nx, ny, nz, d)
+            nx, ny, nz, d, n_in = refine_plane(px, py, pz, npts, res, work, nx, ny, nz, d, med,
+                                               n_trials, scale_form, cutoff, steps)
         n_inliers[r, c] = n_in
         normal[r, c, 0] = nx
         normal[r, c, 1] = ny

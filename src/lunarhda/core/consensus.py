@@ -1,0 +1,380 @@
+"""Robust planes for many overlapping windows at once: tile-shared candidate planes.
+
+Why: at 0.1 m a 5 m footprint is a 51 x 51 window, and windows that straddle a slope
+break, a crater wall or a boulder field need a robust fit. Fitting each on its own
+costs O(window) per cell (about 80 us with a subsampled LMedS), which is 20 s for a
+1024^2 map where 40 % of windows need it. Neighbouring windows share 98 % of their
+points and, in practice, their candidate planes; so the work is shared:
+
+1. The map is cut into ``tile x tile`` blocks. Each block that holds a cell needing a
+   robust fit gets a few candidate planes (``tile_candidates``): the least-squares
+   plane of the window at the block's centre, and the half-size (quadrant-sized)
+   least-squares planes on a 3 x 3 lattice around it, spaced by the half width ``q``.
+   Across a slope break each face holds some of them; near-duplicates are dropped.
+2. One inlier threshold per block (``block_threshold``): LMedS over those candidates
+   on the full window of the block's seed cell (the robust cell nearest its centre),
+   and the robust scale of eq. 9 with the cut-off of eq. 10 from the best median.
+3. For every candidate, a summed-area table over the block plus a window margin holds
+   the inliers' moments (count, x, y, z and their products) and their summed squared
+   residual. For every robust cell of the block and every candidate that is O(1): the
+   MSAC score ``sum_inliers r^2 + (n - n_in) tau^2`` (Torr & Zisserman 2000) picks the
+   candidate, and its inliers' moments give the orthogonal least-squares refit, as the
+   single refit after eq. 10 does per window.
+
+Cost per cell: about ``K (tile + 2 hw)^2 / tile^2`` point operations for ``K``
+candidates, instead of ``(2 hw + 1)^2`` per window per trial.
+
+This departs from per-window LMedS in two ways, on purpose: candidates come from
+least-squares planes of the neighbourhood instead of random triples (eq. 8), and the
+inlier threshold is the block's, not the window's. ``consensus_reference`` in
+``lunarhda.planes`` evaluates the very same candidates and thresholds window by window
+with plain NumPy and is the tests' oracle for this kernel.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import njit, prange
+from .linalg3 import plane_eigvec_sym3
+from .lmeds import SCALE_THESIS, _MIN_THRESHOLD_M, kth_smallest
+
+MAX_CANDIDATES = 10
+
+
+@njit
+def tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
+                    rt, ct, zt, tau_merge, cand):
+    """Candidate planes of the block ``[r0, r1) x [c0, c1)``, in its local frame.
+
+    The local frame has its origin at cell ``(rt, ct)`` and height ``zt``: a point is
+    ``((c - ct) s, (r - rt) s, Z - zt)``, a plane is ``n . p + d = 0`` with unit ``n``.
+    Candidates closer than ``tau_merge`` (vertically, at the corners of the block
+    plus margin) to one already kept are dropped. Writes ``cand`` (MAX_CANDIDATES, 4);
+    returns how many.
+    """
+    rows, cols = Z.shape
+    rm = (r0 + r1 - 1) // 2
+    cm = (c0 + c1 - 1) // 2
+    er0 = max(0, r0 - hw)
+    er1 = min(rows, r1 + hw) - 1
+    ec0 = max(0, c0 - hw)
+    ec1 = min(cols, c1 + hw) - 1
+    k = 0
+    for j in range(10):
+        if j == 0:
+            rr, cc = rm, cm
+            nx, ny, nz, zc = normal[rr, cc, 0], normal[rr, cc, 1], normal[rr, cc, 2], z_s[rr, cc]
+        else:
+            a = (j - 1) // 3 - 1
+            b = (j - 1) % 3 - 1
+            rr = min(max(rm + a * q, 0), rows - 1)
+            cc = min(max(cm + b * q, 0), cols - 1)
+            nx, ny, nz = normal_half[rr, cc, 0], normal_half[rr, cc, 1], normal_half[rr, cc, 2]
+            zc = z_half[rr, cc]
+        if not (math.isfinite(nx) and math.isfinite(zc)) or nz <= 1e-12:
+            continue
+        d = -(nx * (cc - ct) * s + ny * (rr - rt) * s + nz * (zc - zt))
+        dup = False
+        for i in range(k):
+            worst = 0.0
+            for cr in (er0, er1):
+                for ccn in (ec0, ec1):
+                    x = (ccn - ct) * s
+                    y = (cr - rt) * s
+                    za = -(cand[i, 0] * x + cand[i, 1] * y + cand[i, 3]) / cand[i, 2]
+                    zb = -(nx * x + ny * y + d) / nz
+                    worst = max(worst, abs(za - zb))
+            if worst < tau_merge:
+                dup = True
+                break
+        if dup:
+            continue
+        cand[k, 0] = nx
+        cand[k, 1] = ny
+        cand[k, 2] = nz
+        cand[k, 3] = d
+        k += 1
+    return k
+
+
+@njit
+def block_threshold(Z, s, r, c, hw, stride, rt, ct, zt, cand, k, scale_form, cutoff, n_trials,
+                    work):
+    """Inlier threshold tau (m) of a block: LMedS over its candidates on cell (r, c)'s window.
+
+    The medians are taken on the window's sub-grid of every ``stride``-th row and
+    column (a scale estimate needs a few hundred points, not thousands).
+
+    The best median squared residual gives eq. 9's scale (Rousseeuw's form
+    ``1.4826 (1 + 5/(n - 3)) sqrt(med)`` times ``cutoff``, or the thesis's
+    ``sqrt(1.4826 (1 + 5/(t - 3)) med)``). Returns (tau, best candidate index);
+    (nan, -1) when the window has fewer than 4 known cells.
+    """
+    rows, cols = Z.shape
+    best = math.inf
+    ibest = -1
+    n = 0
+    for i in range(k):
+        n = 0
+        for rr in range(max(0, r - hw), min(rows, r + hw + 1), stride):
+            for cc in range(max(0, c - hw), min(cols, c + hw + 1), stride):
+                z = Z[rr, cc]
+                if math.isfinite(z):
+                    res = (cand[i, 0] * (cc - ct) * s + cand[i, 1] * (rr - rt) * s
+                           + cand[i, 2] * (z - zt) + cand[i, 3])
+                    work[n] = res * res
+                    n += 1
+        if n < 4:
+            return math.nan, -1
+        med = kth_smallest(work, n, n // 2)
+        if med < best:
+            best = med
+            ibest = i
+    if scale_form == SCALE_THESIS:
+        thr2 = 1.4826 * (1.0 + 5.0 / (n_trials - 3)) * best
+    else:
+        thr2 = (cutoff * 1.4826 * (1.0 + 5.0 / (n - 3)) * math.sqrt(best)) ** 2
+    return math.sqrt(max(thr2, _MIN_THRESHOLD_M * _MIN_THRESHOLD_M)), ibest
+
+
+@njit
+def _block_setup(Z, s, robust, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
+                 scale_form, cutoff, n_trials, cand, work):
+    """Seed cell, local frame, candidates and threshold of one block.
+
+    Returns (k, tau, rt, ct, zt); k = 0 when the block has no usable candidate.
+    """
+    rows, cols = Z.shape
+    rm = (r0 + r1 - 1) // 2
+    cm = (c0 + c1 - 1) // 2
+    # seed: the robust cell nearest the block centre (first in row order on ties)
+    rs = -1
+    cs = -1
+    bestd = 1 << 30
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            if robust[r, c]:
+                dd = (r - rm) * (r - rm) + (c - cm) * (c - cm)
+                if dd < bestd:
+                    bestd = dd
+                    rs = r
+                    cs = c
+    if rs < 0:
+        return 0, math.nan, 0, 0, 0.0
+    zt = Z[rs, cs]
+    # a first pass with a zero merge distance gives every candidate; tau from them,
+    # then the near-duplicates (within a quarter of tau) are dropped
+    k = tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
+                        rs, cs, zt, 0.0, cand)
+    if k == 0:
+        return 0, math.nan, rs, cs, zt
+    # a sub-grid of at most about 700 points for the scale
+    stride = max(1, int(math.ceil((2 * hw + 1) / 27.0)))
+    tau, _ = block_threshold(Z, s, rs, cs, hw, stride, rs, cs, zt, cand, k, scale_form, cutoff,
+                             n_trials, work)
+    if not math.isfinite(tau):
+        return 0, math.nan, rs, cs, zt
+    k = tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
+                        rs, cs, zt, 0.25 * tau, cand)
+    return k, tau, rs, cs, zt
+
+
+@njit(parallel=True)
+def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride: int,
+                     robust: np.ndarray, blocks: np.ndarray, scale_form: int, cutoff: float,
+                     n_trials: int, g: np.ndarray, normal_half: np.ndarray, z_half: np.ndarray,
+                     normal: np.ndarray, z_s: np.ndarray, slope: np.ndarray, rough: np.ndarray,
+                     n_inliers: np.ndarray, tau_out: np.ndarray):
+    """Refit the ``robust`` cells of the listed blocks (in place).
+
+    Parameters
+    ----------
+    Z : (rows, cols) float array, m (NaN = unknown)
+    s : cell size, m
+    hw, q : window half width and half-size-window half width, cells
+    tile : block side, cells
+    stride : the windows' points are the cells whose row and column are multiples of
+        ``stride`` (1: every cell)
+    robust : (rows, cols) bool
+    blocks : (B, 4) int64, ``r0, r1, c0, c1`` of each block to process (at most
+        ``tile`` cells a side)
+    normal, z_s : least-squares planes of the full windows (read for candidates, then
+        overwritten at robust cells with ``slope``, ``rough``, ``n_inliers``)
+    normal_half, z_half : least-squares planes of the half-size windows
+    tau_out : (B,) float, the threshold each block used (NaN: block skipped)
+    """
+    rows, cols = Z.shape
+    for b in prange(blocks.shape[0]):
+        r0 = blocks[b, 0]
+        r1 = blocks[b, 1]
+        c0 = blocks[b, 2]
+        c1 = blocks[b, 3]
+        cand = np.empty((MAX_CANDIDATES, 4))
+        work = np.empty((2 * hw + 1) ** 2)
+        k, tau, rt, ct, zt = _block_setup(Z, s, robust, r0, r1, c0, c1, hw, q, normal, z_s,
+                                          normal_half, z_half, scale_form, cutoff, n_trials,
+                                          cand, work)
+        tau_out[b] = tau
+        if k == 0:
+            continue
+        tau2 = tau * tau
+        # the points: the lattice of rows and columns that are multiples of ``stride``,
+        # over the block plus a window margin; lattice index of row r is ceil(r / stride)
+        lr0 = (max(0, r0 - hw) + stride - 1) // stride
+        lr1 = (min(rows, r1 + hw) + stride - 1) // stride
+        lc0 = (max(0, c0 - hw) + stride - 1) // stride
+        lc1 = (min(cols, c1 + hw) + stride - 1) // stride
+        h = lr1 - lr0
+        w = lc1 - lc0
+        S = np.zeros((h + 1, w + 1, 11))
+        Kn = np.zeros((h + 1, w + 1))
+        best = np.full((tile, tile), math.inf)
+        bm = np.zeros((tile, tile, 10))
+        # known-cell counts (the n of the MSAC score)
+        for i in range(h):
+            acc = 0.0
+            for j in range(w):
+                if math.isfinite(Z[(lr0 + i) * stride, (lc0 + j) * stride]):
+                    acc += 1.0
+                Kn[i + 1, j + 1] = Kn[i, j + 1] + acc
+        acc11 = np.empty(11)
+        m = np.empty(11)
+        for kk in range(k):
+            nx = cand[kk, 0]
+            ny = cand[kk, 1]
+            nz = cand[kk, 2]
+            d = cand[kk, 3]
+            for i in range(h):
+                for f in range(11):
+                    acc11[f] = 0.0
+                ri = (lr0 + i) * stride
+                y = (ri - rt) * s
+                for j in range(w):
+                    cj = (lc0 + j) * stride
+                    z = Z[ri, cj]
+                    if math.isfinite(z):
+                        x = (cj - ct) * s
+                        zz = z - zt
+                        res = nx * x + ny * y + nz * zz + d
+                        if res * res <= tau2:
+                            acc11[0] += 1.0
+                            acc11[1] += x
+                            acc11[2] += y
+                            acc11[3] += zz
+                            acc11[4] += x * x
+                            acc11[5] += x * y
+                            acc11[6] += y * y
+                            acc11[7] += x * zz
+                            acc11[8] += y * zz
+                            acc11[9] += zz * zz
+                            acc11[10] += res * res
+                    for f in range(11):
+                        S[i + 1, j + 1, f] = S[i, j + 1, f] + acc11[f]
+            for r in range(r0, r1):
+                wr0 = (max(0, r - hw) + stride - 1) // stride - lr0
+                wr1 = (min(rows, r + hw + 1) + stride - 1) // stride - lr0
+                for c in range(c0, c1):
+                    if not robust[r, c]:
+                        continue
+                    wc0 = (max(0, c - hw) + stride - 1) // stride - lc0
+                    wc1 = (min(cols, c + hw + 1) + stride - 1) // stride - lc0
+                    for f in range(11):
+                        m[f] = S[wr1, wc1, f] - S[wr0, wc1, f] - S[wr1, wc0, f] + S[wr0, wc0, f]
+                    nk = Kn[wr1, wc1] - Kn[wr0, wc1] - Kn[wr1, wc0] + Kn[wr0, wc0]
+                    score = m[10] + (nk - m[0]) * tau2
+                    if score < best[r - r0, c - c0]:
+                        best[r - r0, c - c0] = score
+                        for f in range(10):
+                            bm[r - r0, c - c0, f] = m[f]
+        for r in range(r0, r1):
+            for c in range(c0, c1):
+                if not robust[r, c] or not math.isfinite(best[r - r0, c - c0]):
+                    continue
+                _refit_from_moments(Z, s, r, c, rt, ct, zt, bm[r - r0, c - c0], g,
+                                    normal, z_s, slope, rough, n_inliers)
+
+
+@njit
+def _refit_from_moments(Z, s, r, c, rt, ct, zt, mom, g, normal, z_s, slope, rough, n_inliers):
+    """Orthogonal least-squares plane from inlier sums (N, x, y, z, xx, xy, yy, xz, yz, zz)."""
+    n = mom[0]
+    if n < 3.0:
+        return
+    mx = mom[1] / n
+    my = mom[2] / n
+    mz = mom[3] / n
+    vx, vy, vz, lam, ok = plane_eigvec_sym3(mom[4] / n - mx * mx, mom[5] / n - mx * my,
+                                               mom[7] / n - mx * mz, mom[6] / n - my * my,
+                                               mom[8] / n - my * mz, mom[9] / n - mz * mz)
+    if not ok or abs(vz) <= 1e-12:
+        return
+    if vz < 0:
+        vx, vy, vz = -vx, -vy, -vz
+    x = (c - ct) * s
+    y = (r - rt) * s
+    zl = mz - (vx * (x - mx) + vy * (y - my)) / vz
+    normal[r, c, 0] = vx
+    normal[r, c, 1] = vy
+    normal[r, c, 2] = vz
+    slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
+    z_s[r, c] = zl + zt
+    rough[r, c] = abs(Z[r, c] - zt - zl)
+    n_inliers[r, c] = int(n + 0.5)
+
+
+def consensus_reference(Z, s, hw, q, tile, stride, robust, blocks, scale_form, cutoff,
+                        n_trials, g, normal_half, z_half, normal, z_s):
+    """``consensus_planes`` window by window with plain NumPy (slow; the tests' oracle).
+
+    Candidates and the block threshold come from the same ``_block_setup`` (they are
+    the method's definition); the scoring and refit, which the kernel does through
+    summed-area tables, are done here directly on each window's points with
+    ``numpy.linalg.eigh``. Returns new ``(normal, slope, rough, n_inliers)`` arrays,
+    changed at the robust cells only.
+    """
+    rows, cols = Z.shape
+    normal_in = normal.copy()
+    out_n = normal.copy()
+    slope = np.full((rows, cols), np.nan)
+    rough = np.full((rows, cols), np.nan)
+    n_in = np.zeros((rows, cols), np.int64)
+    for r0, r1, c0, c1 in blocks:
+        cand = np.empty((MAX_CANDIDATES, 4))
+        work = np.empty((2 * hw + 1) ** 2)
+        k, tau, rt, ct, zt = _block_setup(Z, s, robust, r0, r1, c0, c1, hw, q, normal_in, z_s,
+                                          normal_half, z_half, scale_form, cutoff, n_trials,
+                                          cand, work)
+        if k == 0:
+            continue
+        for r in range(r0, r1):
+            for c in range(c0, c1):
+                if not robust[r, c]:
+                    continue
+                rr = np.arange(max(0, r - hw), min(rows, r + hw + 1))
+                cc = np.arange(max(0, c - hw), min(cols, c + hw + 1))
+                rr, cc = rr[rr % stride == 0], cc[cc % stride == 0]
+                R, C = np.meshgrid(rr, cc, indexing="ij")
+                zz = Z[R, C]
+                ok = np.isfinite(zz)
+                P = np.column_stack([(C[ok] - ct) * s, (R[ok] - rt) * s, zz[ok] - zt])
+                scores, sets = [], []
+                for i in range(k):
+                    res = P @ cand[i, :3] + cand[i, 3]
+                    inl = res * res <= tau * tau
+                    scores.append(np.sum(res[inl] ** 2) + (P.shape[0] - inl.sum()) * tau * tau)
+                    sets.append(inl)
+                Q = P[sets[int(np.argmin(scores))]]
+                if Q.shape[0] < 3:
+                    continue
+                cen = Q.mean(axis=0)
+                w, V = np.linalg.eigh((Q - cen).T @ (Q - cen) / Q.shape[0])
+                v = V[:, 0] if V[2, 0] >= 0 else -V[:, 0]
+                out_n[r, c] = v
+                slope[r, c] = np.arccos(min(1.0, abs(v @ g)))
+                x, y = (c - ct) * s, (r - rt) * s
+                zl = cen[2] - (v[0] * (x - cen[0]) + v[1] * (y - cen[1])) / v[2]
+                rough[r, c] = abs(Z[r, c] - zt - zl)
+                n_in[r, c] = Q.shape[0]
+    return out_n, slope, rough, n_in

@@ -1,0 +1,196 @@
+"""Full-resolution kernels against plain NumPy oracles (issue 5).
+
+Each fast kernel is compared cell by cell with an obviously correct, slow version:
+sliding-window least-squares planes with a per-window ``numpy.linalg.eigh``, the
+adjugate eigen-solver with ``eigh``, the tile consensus with ``consensus_reference``.
+"""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lunarhda.core import consensus as C
+from lunarhda.core import fastplanes as F
+from lunarhda.core.linalg3 import plane_eigvec_sym3
+from lunarhda.planes import PlaneFitConfig, fit_planes, robust_blocks
+from lunarhda.terrain import Dem, add_mesa, add_rocks, plane
+
+G = np.array([0.0, 0.0, -1.0])
+
+
+def _rough_map(seed, shape=(34, 30), holes=0.05):
+    rng = np.random.default_rng(seed)
+    z = 0.05 * rng.standard_normal(shape).cumsum(axis=0) + 0.01 * rng.standard_normal(shape)
+    z[rng.random(shape) < 0.04] += 0.6                      # rocks
+    z[rng.random(shape) < holes] = np.nan                     # shadows
+    return z
+
+
+def _window_lstsq(Z, s, hw, exclude, r, c):
+    """Orthogonal LS plane of one window with eigh: (normal, z_s, rms, n_known, n_used)."""
+    rows, cols = Z.shape
+    R, Cc = np.mgrid[max(0, r - hw):min(rows, r + hw + 1), max(0, c - hw):min(cols, c + hw + 1)]
+    z = Z[R, Cc]
+    known = np.isfinite(z)
+    use = known & ~exclude[R, Cc]
+    P = np.column_stack([Cc[use] * s, R[use] * s, z[use]])
+    cen = P.mean(axis=0)
+    w, V = np.linalg.eigh((P - cen).T @ (P - cen) / P.shape[0])
+    v = V[:, 0] if V[2, 0] > 0 else -V[:, 0]
+    zs = cen[2] - (v[0] * (c * s - cen[0]) + v[1] * (r * s - cen[1])) / v[2]
+    return v, zs, np.sqrt(max(w[0], 0.0)), int(known.sum()), int(use.sum())
+
+
+@pytest.mark.kernels
+@pytest.mark.parametrize("seed,hw", [(0, 3), (1, 5)])
+def test_box_planes_match_per_window_eigh(seed, hw):
+    Z = _rough_map(seed)
+    exclude = np.random.default_rng(seed + 9).random(Z.shape) < 0.05
+    s = 0.2
+    for n_threads in (1, 3):                 # chunked rows must not change any value
+        normal, z_s, slope, dev, rms, nk, nu, status = F.box_planes(Z, s, hw, 4, G, exclude,
+                                                                    n_threads)
+        for r in range(Z.shape[0]):
+            for c in range(Z.shape[1]):
+                if not np.isfinite(Z[r, c]):
+                    assert status[r, c] == 1 and np.isnan(slope[r, c])
+                    continue
+                v, zs, rm, n_known, n_used = _window_lstsq(Z, s, hw, exclude, r, c)
+                assert (nk[r, c], nu[r, c]) == (n_known, n_used)
+                assert status[r, c] == 0
+                np.testing.assert_allclose(normal[r, c], v, atol=1e-9)
+                assert z_s[r, c] == pytest.approx(zs, abs=1e-9)
+                assert dev[r, c] == pytest.approx(abs(Z[r, c] - zs), abs=1e-9)
+                assert rms[r, c] == pytest.approx(rm, abs=1e-9)
+                assert slope[r, c] == pytest.approx(np.arccos(v[2]), abs=1e-9)
+
+
+@pytest.mark.kernels
+def test_box_outliers_apply_eq10_rule_to_each_cells_own_window():
+    Z = _rough_map(3, holes=0.0)
+    s, hw, cutoff, floor = 0.2, 4, 2.5, 1e-3
+    exclude = np.zeros(Z.shape, bool)
+    out = F.box_outliers(Z, s, hw, 4, exclude, cutoff, floor, 2)
+    expect = np.zeros(Z.shape, bool)
+    for r in range(Z.shape[0]):
+        for c in range(Z.shape[1]):
+            v, zs, rm, _, n = _window_lstsq(Z, s, hw, exclude, r, c)
+            thr = max(cutoff * (1 + 5 / (n - 3)) * rm, floor)
+            expect[r, c] = abs(Z[r, c] - zs) * v[2] > thr
+    np.testing.assert_array_equal(out, expect)
+    assert out.sum() > 5          # the planted rocks
+
+
+@pytest.mark.kernels
+@given(st.integers(0, 10 ** 6), st.floats(-4.0, -0.5), st.booleans())
+@settings(max_examples=60, deadline=None)
+def test_plane_eigvec_matches_eigh(seed, log_noise, rotate):
+    rng = np.random.default_rng(seed)
+    P = rng.normal(size=(40, 3)) * np.array([1.5, 1.2, 10.0 ** log_noise])
+    if rotate:
+        R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        P = P @ R.T
+    A = np.cov(P.T)
+    vx, vy, vz, lam, ok = plane_eigvec_sym3(A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2])
+    w, V = np.linalg.eigh(A)
+    assert ok
+    assert abs(abs(np.dot([vx, vy, vz], V[:, 0])) - 1.0) < 1e-12
+    assert lam == pytest.approx(w[0], abs=1e-12 * w[2])
+
+
+@pytest.mark.kernels
+def test_plane_eigvec_flags_a_line_like_the_closed_form():
+    P = np.outer(np.linspace(-1, 1, 10), [1.0, 2.0, 0.5])
+    A = P.T @ P
+    assert not plane_eigvec_sym3(A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2])[4]
+
+
+def test_robust_blocks_cover_every_flagged_cell_without_slivers():
+    m = np.zeros((37, 50), bool)
+    m[0, 0] = m[36, 49] = m[20, 13] = True
+    b = robust_blocks(m, 16)
+    assert b.shape == (3, 4)
+    sizes_r, sizes_c = b[:, 1] - b[:, 0], b[:, 3] - b[:, 2]
+    assert sizes_r.min() >= 12 and sizes_r.max() <= 16 and sizes_c.max() <= 16
+    covered = np.zeros_like(m)
+    for r0, r1, c0, c1 in b:
+        covered[r0:r1, c0:c1] = True
+    assert covered[m].all()
+
+
+def _slant_map(seed):
+    """A mesa edge (a slope break) and rocks, 2 cm noise, some holes."""
+    rng = np.random.default_rng(seed)
+    dem = plane((44, 40), 0.1, slope_rad=np.deg2rad(2.0))
+    dem = add_mesa(dem, (2.6, 2.0), (1.0, 3.0), 0.5, np.deg2rad(25.0), 0.3)
+    dem = add_rocks(dem, np.array([[1.0, 3.2]]), np.array([0.6]), np.array([0.3]))
+    z = dem.z_m + rng.normal(0, 0.02, dem.shape)
+    z[rng.random(z.shape) < 0.03] = np.nan
+    return z
+
+
+@pytest.mark.kernels
+@pytest.mark.parametrize("stride,scale_form", [(1, 0), (2, 0), (1, 1)])
+def test_consensus_kernel_matches_window_by_window_reference(stride, scale_form):
+    Z = _slant_map(stride + 3 * scale_form)
+    s, hw, q, tile = 0.1, 6, 3, 8
+    exclude = np.zeros(Z.shape, bool)
+    normal, z_s = F.box_planes(Z, s, hw, 20, G, exclude, 2)[:2]
+    half, z_half = F.box_planes(Z, s, q, 3, G, exclude, 2)[:2]
+    robust = np.isfinite(normal[:, :, 0]) & (np.random.default_rng(1).random(Z.shape) < 0.6)
+    blocks = robust_blocks(robust, tile)
+    ref_n, ref_slope, ref_rough, ref_in = C.consensus_reference(
+        Z, s, hw, q, tile, stride, robust, blocks, scale_form, 2.5, 4, G, half, z_half,
+        normal, z_s)
+    n_out, zs_out = normal.copy(), z_s.copy()
+    slope = np.full(Z.shape, np.nan)
+    rough = np.full(Z.shape, np.nan)
+    n_in = np.zeros(Z.shape, np.int32)
+    tau = np.full(blocks.shape[0], np.nan)
+    C.consensus_planes(Z, s, hw, q, tile, stride, robust, blocks, scale_form, 2.5, 4, G, half,
+                       z_half, n_out, zs_out, slope, rough, n_in, tau)
+    assert np.isfinite(tau).all() and (tau > 0.02).all()
+    done = robust & np.isfinite(ref_slope)
+    assert done.sum() > 0.9 * robust.sum()
+    np.testing.assert_allclose(n_out[done], ref_n[done], atol=1e-9)
+    np.testing.assert_allclose(slope[done], ref_slope[done], atol=1e-9)
+    np.testing.assert_allclose(rough[done], ref_rough[done], atol=1e-9)
+    np.testing.assert_array_equal(n_in[done], ref_in[done])
+    # cells that were not robust keep their least-squares plane
+    np.testing.assert_array_equal(n_out[~robust], normal[~robust])
+
+
+def test_consensus_finds_each_face_of_a_slope_break():
+    # two planes meeting along x = 3 m: 0 deg on the left, 20 deg on the right. Windows
+    # mostly on one face must get that face's slope, as LMedS gives, not the blend that
+    # least squares gives.
+    s = 0.1
+    x = np.arange(60) * s
+    z = np.where(x < 3.0, 0.0, (x - 3.0) * np.tan(np.deg2rad(20.0)))
+    Z = np.tile(z, (40, 1)) + np.random.default_rng(0).normal(0, 0.005, (40, 60))
+    dem = Dem(Z, s)
+    cfg = PlaneFitConfig(footprint_m=2.0, method="fast")
+    f = fit_planes(dem, cfg, rng=0)
+    ls = fit_planes(dem, replace(cfg, fast_planarity_deg=90.0), rng=0)   # no robust windows
+    rows = slice(12, 28)
+    # the windows (21 cells wide) of columns 23-29 are 52-86 % flat, of 31-38 52-90 % slanted
+    left, right = slice(23, 30), slice(31, 39)
+    assert f.robust_mask[rows, left].all() and f.robust_mask[rows, right].all()
+    assert np.abs(f.slope_deg[rows, left]).max() < 0.5
+    assert np.abs(f.slope_deg[rows, right] - 20.0).max() < 0.5
+    # least squares blends the faces (1.5 to 19 deg there)
+    assert np.abs(ls.slope_deg[rows, left]).max() > 5.0
+    assert np.abs(ls.slope_deg[rows, right] - 20.0).max() > 5.0
+
+
+def test_window_and_consensus_are_both_available_and_validated():
+    with pytest.raises(ValueError, match="fast_robust"):
+        PlaneFitConfig(method="fast", fast_robust="ransac")
+    with pytest.raises(ValueError, match="fast_tile"):
+        PlaneFitConfig(method="fast", fast_tile=1)
+    dem = plane((40, 40), 0.1, slope_rad=0.05)
+    for rob in ("window", "consensus"):
+        sp = fit_planes(dem, PlaneFitConfig(footprint_m=1.0, method="fast", fast_robust=rob), 0)
+        assert np.nanmax(np.abs(sp.slope_rad - 0.05)) < 1e-9
