@@ -68,17 +68,21 @@ def test_box_planes_match_per_window_eigh(seed, hw):
 
 
 @pytest.mark.kernels
-def test_box_outliers_apply_eq10_rule_to_each_cells_own_window():
+def test_box_outliers_apply_eq10_rule_to_each_cells_own_vertical_fit():
     Z = _rough_map(3, holes=0.0)
     s, hw, cutoff, floor = 0.2, 4, 2.5, 1e-3
     exclude = np.zeros(Z.shape, bool)
     out = F.box_outliers(Z, s, hw, 4, exclude, cutoff, floor, 2)
     expect = np.zeros(Z.shape, bool)
-    for r in range(Z.shape[0]):
-        for c in range(Z.shape[1]):
-            v, zs, rm, _, n = _window_lstsq(Z, s, hw, exclude, r, c)
-            thr = max(cutoff * (1 + 5 / (n - 3)) * rm, floor)
-            expect[r, c] = abs(Z[r, c] - zs) * v[2] > thr
+    rows, cols = Z.shape
+    for r in range(rows):
+        for c in range(cols):
+            R, Cc = np.mgrid[max(0, r - hw):min(rows, r + hw + 1), max(0, c - hw):min(cols, c + hw + 1)]
+            A = np.column_stack([Cc.ravel(), R.ravel(), np.ones(R.size)])
+            coef, *_ = np.linalg.lstsq(A, Z[R, Cc].ravel(), rcond=None)
+            rm = np.sqrt(np.mean((Z[R, Cc].ravel() - A @ coef) ** 2))
+            thr = max(cutoff * (1 + 5 / (R.size - 3)) * rm, floor)
+            expect[r, c] = abs(Z[r, c] - coef @ [c, r, 1.0]) > thr
     np.testing.assert_array_equal(out, expect)
     assert out.sum() > 5          # the planted rocks
 
@@ -194,3 +198,18 @@ def test_window_and_consensus_are_both_available_and_validated():
     for rob in ("window", "consensus"):
         sp = fit_planes(dem, PlaneFitConfig(footprint_m=1.0, method="fast", fast_robust=rob), 0)
         assert np.nanmax(np.abs(sp.slope_rad - 0.05)) < 1e-9
+
+
+@pytest.mark.kernels
+@pytest.mark.parametrize("shape,density", [((1, 9), 0.3), ((37, 23), 0.02), ((40, 41), 0.5),
+                                           ((16, 16), 0.004)])
+def test_distance_transform_matches_scipy(shape, density):
+    from scipy import ndimage
+
+    from lunarhda.core.distance import squared_distance_cells
+
+    rng = np.random.default_rng(int(density * 1000))
+    m = rng.random(shape) < density
+    m.flat[rng.integers(m.size)] = True
+    got = np.sqrt(squared_distance_cells(m))
+    np.testing.assert_allclose(got, ndimage.distance_transform_edt(~m), atol=1e-12)

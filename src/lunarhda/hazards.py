@@ -5,7 +5,8 @@
 * Rocks are cells with ``R > R_thr``, slants cells with ``A > A_thr`` (section 2.5);
   unknown cells count as both: no measurement is never evidence of safety.
 * DTNR / DTNS (eq. 15): the Euclidean distance in metres from each cell to the nearest
-  rock / slant (``scipy.ndimage.distance_transform_edt`` with ``sampling = s``). The
+  rock / slant: the exact transform of ``core.distance`` (Felzenszwalb & Huttenlocher,
+  parallel; tested against ``scipy.ndimage.distance_transform_edt``). The
   map's border ring counts as a hazard, so the edge costs 1, as the thesis says ("there
   is no clear information whether slants or rocks exist outside the map").
 * The thesis asks for a cost "inversely proportional to distance ... normalised" and
@@ -22,9 +23,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from ._validate import in_range, one_of, positive
+from .core import distance as _dist
 
 __all__ = ["HazardThresholds", "Strategy", "STRATEGIES", "get_strategy", "HazardMaps",
            "terrain_cost", "distance_to_nearest", "distance_cost", "map_weights",
@@ -117,7 +118,7 @@ def distance_to_nearest(hazard: np.ndarray, cell_size_m: float, *,
         h[:, 0] = h[:, -1] = True
     if not h.any():
         return np.full(h.shape, np.inf)
-    return ndimage.distance_transform_edt(~h, sampling=s)
+    return np.sqrt(_dist.squared_distance_cells(h)) * s
 
 
 def distance_cost(distance_m: np.ndarray, form: str = "inverse", d0_m: float = 1.0) -> np.ndarray:

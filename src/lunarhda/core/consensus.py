@@ -41,6 +41,7 @@ from .linalg3 import plane_eigvec_sym3
 from .lmeds import SCALE_THESIS, _MIN_THRESHOLD_M, kth_smallest
 
 MAX_CANDIDATES = 10
+MERGE = 0.5   # candidates closer than MERGE x tau over the block (and margin) are one
 
 
 @njit
@@ -165,19 +166,20 @@ def _block_setup(Z, s, robust, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, 
         return 0, math.nan, 0, 0, 0.0
     zt = Z[rs, cs]
     # a first pass with a zero merge distance gives every candidate; tau from them,
-    # then the near-duplicates (within a quarter of tau) are dropped
+    # then the near-duplicates (within MERGE x tau) are dropped
     k = tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
                         rs, cs, zt, 0.0, cand)
     if k == 0:
         return 0, math.nan, rs, cs, zt
-    # a sub-grid of at most about 700 points for the scale
+    # a sub-grid of at most about 700 points for the scale (300 changes the hazard
+    # class of 0.5 % more cells against the exact method)
     stride = max(1, int(math.ceil((2 * hw + 1) / 27.0)))
     tau, _ = block_threshold(Z, s, rs, cs, hw, stride, rs, cs, zt, cand, k, scale_form, cutoff,
                              n_trials, work)
     if not math.isfinite(tau):
         return 0, math.nan, rs, cs, zt
     k = tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
-                        rs, cs, zt, 0.25 * tau, cand)
+                        rs, cs, zt, MERGE * tau, cand)
     return k, tau, rs, cs, zt
 
 
@@ -239,39 +241,13 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
                 if math.isfinite(Z[(lr0 + i) * stride, (lc0 + j) * stride]):
                     acc += 1.0
                 Kn[i + 1, j + 1] = Kn[i, j + 1] + acc
-        acc11 = np.empty(11)
-        m = np.empty(11)
+        # pass 1: each candidate's MSAC score for every robust cell, from a table of two
+        # sums (inlier count, inlier squared residuals); pass 2: the full moment tables
+        # only for the candidates that won some cell (two or three of up to ten)
+        S2 = np.zeros((h + 1, w + 1, 2))
+        bk = np.full((tile, tile), -1, np.int64)
         for kk in range(k):
-            nx = cand[kk, 0]
-            ny = cand[kk, 1]
-            nz = cand[kk, 2]
-            d = cand[kk, 3]
-            for i in range(h):
-                for f in range(11):
-                    acc11[f] = 0.0
-                ri = (lr0 + i) * stride
-                y = (ri - rt) * s
-                for j in range(w):
-                    cj = (lc0 + j) * stride
-                    z = Z[ri, cj]
-                    if math.isfinite(z):
-                        x = (cj - ct) * s
-                        zz = z - zt
-                        res = nx * x + ny * y + nz * zz + d
-                        if res * res <= tau2:
-                            acc11[0] += 1.0
-                            acc11[1] += x
-                            acc11[2] += y
-                            acc11[3] += zz
-                            acc11[4] += x * x
-                            acc11[5] += x * y
-                            acc11[6] += y * y
-                            acc11[7] += x * zz
-                            acc11[8] += y * zz
-                            acc11[9] += zz * zz
-                            acc11[10] += res * res
-                    for f in range(11):
-                        S[i + 1, j + 1, f] = S[i, j + 1, f] + acc11[f]
+            _inlier_tables(Z, s, stride, lr0, lc0, h, w, rt, ct, zt, cand[kk], tau2, S2, 2)
             for r in range(r0, r1):
                 wr0 = (max(0, r - hw) + stride - 1) // stride - lr0
                 wr1 = (min(rows, r + hw + 1) + stride - 1) // stride - lr0
@@ -280,20 +256,83 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
                         continue
                     wc0 = (max(0, c - hw) + stride - 1) // stride - lc0
                     wc1 = (min(cols, c + hw + 1) + stride - 1) // stride - lc0
-                    for f in range(11):
-                        m[f] = S[wr1, wc1, f] - S[wr0, wc1, f] - S[wr1, wc0, f] + S[wr0, wc0, f]
+                    n_in = S2[wr1, wc1, 0] - S2[wr0, wc1, 0] - S2[wr1, wc0, 0] + S2[wr0, wc0, 0]
+                    ssr = S2[wr1, wc1, 1] - S2[wr0, wc1, 1] - S2[wr1, wc0, 1] + S2[wr0, wc0, 1]
                     nk = Kn[wr1, wc1] - Kn[wr0, wc1] - Kn[wr1, wc0] + Kn[wr0, wc0]
-                    score = m[10] + (nk - m[0]) * tau2
+                    score = ssr + (nk - n_in) * tau2
                     if score < best[r - r0, c - c0]:
                         best[r - r0, c - c0] = score
-                        for f in range(10):
-                            bm[r - r0, c - c0, f] = m[f]
+                        bk[r - r0, c - c0] = kk
+        used = np.zeros(k, np.bool_)
+        for i in range(r1 - r0):
+            for j in range(c1 - c0):
+                if bk[i, j] >= 0:
+                    used[bk[i, j]] = True
+        for kk in range(k):
+            if not used[kk]:
+                continue
+            _inlier_tables(Z, s, stride, lr0, lc0, h, w, rt, ct, zt, cand[kk], tau2, S, 11)
+            for r in range(r0, r1):
+                wr0 = (max(0, r - hw) + stride - 1) // stride - lr0
+                wr1 = (min(rows, r + hw + 1) + stride - 1) // stride - lr0
+                for c in range(c0, c1):
+                    if not robust[r, c] or bk[r - r0, c - c0] != kk:
+                        continue
+                    wc0 = (max(0, c - hw) + stride - 1) // stride - lc0
+                    wc1 = (min(cols, c + hw + 1) + stride - 1) // stride - lc0
+                    for f in range(10):
+                        bm[r - r0, c - c0, f] = (S[wr1, wc1, f] - S[wr0, wc1, f] - S[wr1, wc0, f]
+                                                 + S[wr0, wc0, f])
         for r in range(r0, r1):
             for c in range(c0, c1):
                 if not robust[r, c] or not math.isfinite(best[r - r0, c - c0]):
                     continue
                 _refit_from_moments(Z, s, r, c, rt, ct, zt, bm[r - r0, c - c0], g,
                                     normal, z_s, slope, rough, n_inliers)
+
+
+@njit
+def _inlier_tables(Z, s, stride, lr0, lc0, h, w, rt, ct, zt, plane, tau2, S, nf):
+    """Summed-area tables of one candidate's inliers over a lattice block (in ``S``).
+
+    ``nf = 2``: inlier count and summed squared residual; ``nf = 11``: count, x, y, z,
+    xx, xy, yy, xz, yz, zz and the summed squared residual (local frame, m).
+    """
+    nx = plane[0]
+    ny = plane[1]
+    nz = plane[2]
+    d = plane[3]
+    acc = np.zeros(11)
+    for i in range(h):
+        for f in range(nf):
+            acc[f] = 0.0
+        ri = (lr0 + i) * stride
+        y = (ri - rt) * s
+        for j in range(w):
+            cj = (lc0 + j) * stride
+            z = Z[ri, cj]
+            if math.isfinite(z):
+                x = (cj - ct) * s
+                zz = z - zt
+                res = nx * x + ny * y + nz * zz + d
+                if res * res <= tau2:
+                    if nf == 2:
+                        acc[0] += 1.0
+                        acc[1] += res * res
+                    else:
+                        acc[0] += 1.0
+                        acc[1] += x
+                        acc[2] += y
+                        acc[3] += zz
+                        acc[4] += x * x
+                        acc[5] += x * y
+                        acc[6] += y * y
+                        acc[7] += x * zz
+                        acc[8] += y * zz
+                        acc[9] += zz * zz
+                        acc[10] += res * res
+            for f in range(nf):
+                S[i + 1, j + 1, f] = S[i, j + 1, f] + acc[f]
 
 
 @njit

@@ -76,6 +76,19 @@ def _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, r_start, r_end, full, cu
         for c in range(cols):
             for k in range(11):
                 P[c + 1, k] = P[c, k] + V[c, k]
+        if full:
+            # the outputs are allocated empty: each chunk fills its own rows (in parallel)
+            for c in range(cols):
+                normal[r, c, 0] = math.nan
+                normal[r, c, 1] = math.nan
+                normal[r, c, 2] = math.nan
+                z_s[r, c] = math.nan
+                slope[r, c] = math.nan
+                dev[r, c] = math.nan
+                rms[r, c] = math.nan
+                n_known[r, c] = 0
+                n_used[r, c] = 0
+                status[r, c] = OK
         for c in range(cols):
             if not math.isfinite(Z[r, c]):
                 if full:
@@ -101,30 +114,36 @@ def _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, r_start, r_end, full, cu
             sxz = (P[c1, 7] - P[c0, 7]) / n - mx * mz
             syz = (P[c1, 8] - P[c0, 8]) / n - my * mz
             szz = (P[c1, 9] - P[c0, 9]) / n - mz * mz
+            if not full:
+                # outlier rounds: the vertical least-squares plane (a 2 x 2 solve; a
+                # detector needs no eigen-solver) and eq. 10's rule with the cell's own
+                # window as the sample: deviation against cutoff x the window's RMS
+                # residual, with Rousseeuw's small-sample factor
+                det = sxx * syy - sxy * sxy
+                if not det > 1e-12 * (sxx + syy) ** 2:
+                    continue
+                a = (sxz * syy - syz * sxy) / det
+                b = (syz * sxx - sxz * sxy) / det
+                rm = math.sqrt(max(szz - a * sxz - b * syz, 0.0))
+                dv = abs(Z[r, c] - z_ref - (mz + a * (c - mx) + b * (r - my)))
+                thr = max(cutoff * (1.0 + 5.0 / max(n - 3.0, 1.0)) * rm, floor)
+                new_exclude[r, c] = dv > thr
+                continue
             vx, vy, vz, lam, ok = plane_eigvec_sym3(sxx * s * s, sxy * s * s, sxz * s,
                                                     syy * s * s, syz * s, szz)
             if not ok or abs(vz) <= 1e-12:
-                if full:
-                    status[r, c] = DEGENERATE
+                status[r, c] = DEGENERATE
                 continue
             if vz < 0:
                 vx, vy, vz = -vx, -vy, -vz
             zl = mz - (vx * (c - mx) * s + vy * (r - my) * s) / vz
-            dv = abs(Z[r, c] - z_ref - zl)
-            rm = math.sqrt(max(lam, 0.0))
-            if full:
-                normal[r, c, 0] = vx
-                normal[r, c, 1] = vy
-                normal[r, c, 2] = vz
-                slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
-                z_s[r, c] = zl + z_ref
-                dev[r, c] = dv
-                rms[r, c] = rm
-            else:
-                # eq. 10 with the cell's own window as the sample: orthogonal deviation
-                # against cutoff x the window's (outlier-free) RMS, Rousseeuw's small-n factor
-                thr = max(cutoff * (1.0 + 5.0 / max(n - 3.0, 1.0)) * rm, floor)
-                new_exclude[r, c] = dv * vz > thr
+            normal[r, c, 0] = vx
+            normal[r, c, 1] = vy
+            normal[r, c, 2] = vz
+            slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
+            z_s[r, c] = zl + z_ref
+            dev[r, c] = abs(Z[r, c] - z_ref - zl)
+            rms[r, c] = math.sqrt(max(lam, 0.0))
 
 
 @njit
@@ -159,14 +178,14 @@ def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
     """
     rows, cols = Z.shape
     z_ref = _mean_known(Z)
-    normal = np.full((rows, cols, 3), math.nan)
-    z_s = np.full((rows, cols), math.nan)
-    slope = np.full((rows, cols), math.nan)
-    dev = np.full((rows, cols), math.nan)
-    rms = np.full((rows, cols), math.nan)
-    n_known = np.zeros((rows, cols), np.int32)
-    n_used = np.zeros((rows, cols), np.int32)
-    status = np.zeros((rows, cols), np.int8)
+    normal = np.empty((rows, cols, 3))
+    z_s = np.empty((rows, cols))
+    slope = np.empty((rows, cols))
+    dev = np.empty((rows, cols))
+    rms = np.empty((rows, cols))
+    n_known = np.empty((rows, cols), np.int32)
+    n_used = np.empty((rows, cols), np.int32)
+    status = np.empty((rows, cols), np.int8)
     dummy = np.zeros((1, 1), np.bool_)
     nch = max(1, min(n_threads, rows // (2 * hw + 1)))
     for k in prange(nch):
@@ -181,10 +200,13 @@ def box_outliers(Z: np.ndarray, s: float, hw: int, min_points: int, exclude: np.
                  cutoff: float, floor: float, n_threads: int) -> np.ndarray:
     """Cells that stick out of their own window's plane, fitted without ``exclude``.
 
-    A cell is an outlier when its orthogonal deviation from its window's
-    least-squares plane exceeds ``max(cutoff (1 + 5/(n - 3)) rms, floor)`` (eq. 10's
-    rule with the window's RMS as the scale). Only the mask is written: the rounds of
-    ``planes.fit_planes_fast`` need nothing else.
+    The plane is the window's vertical least-squares plane (a detector; the planes
+    that are reported are orthogonal fits). A cell is an outlier when its vertical
+    deviation exceeds ``max(cutoff (1 + 5/(n - 3)) rms, floor)``, ``rms`` the window's
+    RMS vertical residual (eq. 10's rule with the window's own scale; the ratio of
+    the two is nearly what it is orthogonally, both scaling by the slope's cosine).
+    Only the mask is written: the rounds of ``planes.fit_planes_fast`` need nothing
+    else.
     """
     rows, cols = Z.shape
     z_ref = _mean_known(Z)
@@ -219,7 +241,7 @@ def quadrant_disagreement(normal: np.ndarray, normal_half: np.ndarray, q: int) -
                 continue
             ny = normal[r, c, 1]
             nz = normal[r, c, 2]
-            worst = 0.0
+            worst = 1.0   # the smallest |cos| of the angles, then one acos
             for dr in (-q, q):
                 rr = min(max(r + dr, 0), rows - 1)
                 for dc in (-q, q):
@@ -227,11 +249,10 @@ def quadrant_disagreement(normal: np.ndarray, normal_half: np.ndarray, q: int) -
                     mx = normal_half[rr, cc, 0]
                     if not math.isfinite(mx):
                         continue
-                    cosang = nx * mx + ny * normal_half[rr, cc, 1] + nz * normal_half[rr, cc, 2]
-                    ang = math.acos(min(1.0, abs(cosang)))
-                    if ang > worst:
-                        worst = ang
-            out[r, c] = worst
+                    cosang = abs(nx * mx + ny * normal_half[rr, cc, 1] + nz * normal_half[rr, cc, 2])
+                    if cosang < worst:
+                        worst = cosang
+            out[r, c] = math.acos(min(1.0, worst))
     return out
 
 

@@ -78,13 +78,14 @@ def smallest_eigvec_sym3(a00, a01, a02, a11, a12, a22):
 def plane_eigvec_sym3(a00, a01, a02, a11, a12, a22):
     """``smallest_eigvec_sym3`` for the well-separated case, without trigonometry.
 
-    A plane fit's covariance has one small eigenvalue (the noise) and two large ones
-    (the window's extent), so inverse iteration converges in a few steps. It is done
-    with the adjugate ``adj(A) = det(A) A^-1`` (no division, fine when ``A`` is
-    singular), whose dominant eigenvector is the wanted one with ratio
-    ``rho = lam0 / lam1`` per step. Four steps are taken; when ``rho > 3e-4`` (noise
-    not small against the window, nearly repeated eigenvalues, line-like data) Smith's
-    closed form is used instead. Same return values as ``smallest_eigvec_sym3``.
+    A plane fit's covariance has one small eigenvalue (noise and curvature) and two
+    large ones (the window's extent). The adjugate ``adj(A) = det(A) A^-1`` (no
+    division, fine when ``A`` is singular) has the wanted eigenvector as its dominant
+    one, with ratio ``rho = lam0 / lam1``; squaring it four times (normalised) takes
+    that ratio to ``rho^16``, below 1e-16 for ``rho <= 0.1``, i.e. for any window whose
+    RMS residual is under a third of its extent. Otherwise (nearly repeated
+    eigenvalues, line-like data) Smith's closed form is used. Same return values as
+    ``smallest_eigvec_sym3``, about 3x faster.
     """
     c00 = a11 * a22 - a12 * a12
     c11 = a00 * a22 - a02 * a02
@@ -92,7 +93,25 @@ def plane_eigvec_sym3(a00, a01, a02, a11, a12, a22):
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
     c12 = a01 * a02 - a00 * a12
-    # the column of adj(A) with the largest diagonal is adj(A) applied to a unit vector
+    for _ in range(4):
+        t = c00 + c11 + c22
+        if not (t > 0.0 and math.isfinite(t)):
+            return smallest_eigvec_sym3(a00, a01, a02, a11, a12, a22)
+        inv = 1.0 / t
+        c00 *= inv
+        c01 *= inv
+        c02 *= inv
+        c11 *= inv
+        c12 *= inv
+        c22 *= inv
+        n00 = c00 * c00 + c01 * c01 + c02 * c02
+        n01 = c00 * c01 + c01 * c11 + c02 * c12
+        n02 = c00 * c02 + c01 * c12 + c02 * c22
+        n11 = c01 * c01 + c11 * c11 + c12 * c12
+        n12 = c01 * c02 + c11 * c12 + c12 * c22
+        n22 = c02 * c02 + c12 * c12 + c22 * c22
+        c00, c01, c02, c11, c12, c22 = n00, n01, n02, n11, n12, n22
+    # now close to v v^T: its column with the largest diagonal is along v
     if c22 >= c00 and c22 >= c11:
         vx, vy, vz = c02, c12, c22
     elif c11 >= c00:
@@ -100,21 +119,7 @@ def plane_eigvec_sym3(a00, a01, a02, a11, a12, a22):
     else:
         vx, vy, vz = c00, c01, c02
     nn = vx * vx + vy * vy + vz * vz
-    if not nn > 0.0 or not math.isfinite(nn):
-        return smallest_eigvec_sym3(a00, a01, a02, a11, a12, a22)
-    inv = 1.0 / math.sqrt(nn)
-    vx *= inv
-    vy *= inv
-    vz *= inv
-    # three more steps: the error falls as rho^4 (rho = lam0 / lam1), below 1e-14
-    # for rho <= 3e-4, i.e. noise under 1/60 of the window's extent; otherwise Smith
-    for _ in range(3):
-        wx = c00 * vx + c01 * vy + c02 * vz
-        wy = c01 * vx + c11 * vy + c12 * vz
-        wz = c02 * vx + c12 * vy + c22 * vz
-        vx, vy, vz = wx, wy, wz
-    nn = vx * vx + vy * vy + vz * vz
-    if not nn > 0.0 or not math.isfinite(nn):
+    if not (nn > 0.0 and math.isfinite(nn)):
         return smallest_eigvec_sym3(a00, a01, a02, a11, a12, a22)
     inv = 1.0 / math.sqrt(nn)
     vx *= inv
@@ -122,9 +127,10 @@ def plane_eigvec_sym3(a00, a01, a02, a11, a12, a22):
     vz *= inv
     lam = (vx * (a00 * vx + a01 * vy + a02 * vz) + vy * (a01 * vx + a11 * vy + a12 * vz)
            + vz * (a02 * vx + a12 * vy + a22 * vz))
-    s12 = a00 + a11 + a22 - lam              # lam1 + lam2
-    p12 = c00 + c11 + c22 - lam * s12         # lam1 * lam2
+    s12 = a00 + a11 + a22 - lam                 # lam1 + lam2
+    p12 = (a11 * a22 - a12 * a12 + a00 * a22 - a02 * a02 + a00 * a11 - a01 * a01
+           - lam * s12)                          # lam1 * lam2
     lam1 = 0.5 * (s12 - math.sqrt(max(s12 * s12 - 4.0 * p12, 0.0)))
-    if not (lam1 > 0.0 and max(lam, 0.0) <= 3e-4 * lam1):
+    if not (lam1 > 0.0 and max(lam, 0.0) <= 0.1 * lam1):
         return smallest_eigvec_sym3(a00, a01, a02, a11, a12, a22)
     return vx, vy, vz, lam, True
