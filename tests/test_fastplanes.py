@@ -51,7 +51,7 @@ def test_box_planes_match_per_window_eigh(seed, hw):
     s = 0.2
     for n_threads in (1, 3):                 # chunked rows must not change any value
         normal, z_s, slope, dev, rms, nk, nu, status = F.box_planes(Z, s, hw, 4, G, exclude,
-                                                                    n_threads)
+                                                                    n_threads, 0.3)
         for r in range(Z.shape[0]):
             for c in range(Z.shape[1]):
                 if not np.isfinite(Z[r, c]):
@@ -65,6 +65,10 @@ def test_box_planes_match_per_window_eigh(seed, hw):
                 assert dev[r, c] == pytest.approx(abs(Z[r, c] - zs), abs=1e-9)
                 assert rms[r, c] == pytest.approx(rm, abs=1e-9)
                 assert slope[r, c] == pytest.approx(np.arccos(v[2]), abs=1e-9)
+        light = F.box_planes(Z, s, hw, 4, G, exclude, n_threads, 0.3, False)
+        np.testing.assert_array_equal(light[0], normal)
+        np.testing.assert_array_equal(light[1], z_s)
+        assert np.isnan(light[2]).all() and np.isnan(light[4]).all()
 
 
 @pytest.mark.kernels
@@ -72,7 +76,7 @@ def test_box_outliers_apply_eq10_rule_to_each_cells_own_vertical_fit():
     Z = _rough_map(3, holes=0.0)
     s, hw, cutoff, floor = 0.2, 4, 2.5, 1e-3
     exclude = np.zeros(Z.shape, bool)
-    out = F.box_outliers(Z, s, hw, 4, exclude, cutoff, floor, 2)
+    out = F.box_outliers(Z, s, hw, 4, exclude, cutoff, floor, 2, 0.0)
     expect = np.zeros(Z.shape, bool)
     rows, cols = Z.shape
     for r in range(rows):
@@ -136,25 +140,25 @@ def _slant_map(seed):
 
 
 @pytest.mark.kernels
-@pytest.mark.parametrize("stride,scale_form", [(1, 0), (2, 0), (1, 1)])
-def test_consensus_kernel_matches_window_by_window_reference(stride, scale_form):
-    Z = _slant_map(stride + 3 * scale_form)
+@pytest.mark.parametrize("stride,sel_stride,scale_form", [(1, 1, 0), (2, 2, 0), (1, 2, 0), (1, 1, 1)])
+def test_consensus_kernel_matches_window_by_window_reference(stride, sel_stride, scale_form):
+    Z = _slant_map(stride + sel_stride + 3 * scale_form)
     s, hw, q, tile = 0.1, 6, 3, 8
     exclude = np.zeros(Z.shape, bool)
-    normal, z_s = F.box_planes(Z, s, hw, 20, G, exclude, 2)[:2]
-    half, z_half = F.box_planes(Z, s, q, 3, G, exclude, 2)[:2]
+    normal, z_s = F.box_planes(Z, s, hw, 20, G, exclude, 2, 0.0)[:2]
+    half, z_half = F.box_planes(Z, s, q, 3, G, exclude, 2, 0.0, False)[:2]
     robust = np.isfinite(normal[:, :, 0]) & (np.random.default_rng(1).random(Z.shape) < 0.6)
     blocks = robust_blocks(robust, tile)
     ref_n, ref_slope, ref_rough, ref_in = C.consensus_reference(
-        Z, s, hw, q, tile, stride, robust, blocks, scale_form, 2.5, 4, G, half, z_half,
-        normal, z_s)
+        Z, s, hw, q, tile, stride, sel_stride, robust, blocks, scale_form, 2.5, 4, G, half,
+        z_half, normal, z_s)
     n_out, zs_out = normal.copy(), z_s.copy()
     slope = np.full(Z.shape, np.nan)
     rough = np.full(Z.shape, np.nan)
     n_in = np.zeros(Z.shape, np.int32)
     tau = np.full(blocks.shape[0], np.nan)
-    C.consensus_planes(Z, s, hw, q, tile, stride, robust, blocks, scale_form, 2.5, 4, G, half,
-                       z_half, n_out, zs_out, slope, rough, n_in, tau)
+    C.consensus_planes(Z, s, hw, q, tile, stride, sel_stride, robust, blocks, scale_form, 2.5, 4,
+                       G, half, z_half, n_out, zs_out, slope, rough, n_in, tau)
     assert np.isfinite(tau).all() and (tau > 0.02).all()
     done = robust & np.isfinite(ref_slope)
     assert done.sum() > 0.9 * robust.sum()

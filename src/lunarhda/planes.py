@@ -335,18 +335,22 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     Z = dem.z_m
     s = dem.cell_size_m
     nt = numba.get_num_threads()
+    known = np.isfinite(Z)
+    # heights are taken relative to the mean for conditioning of the moment sums
+    z_ref = float(Z[known].mean()) if known.any() else 0.0
     exclude = np.zeros(Z.shape, dtype=np.bool_)
     floor = config.fast_outlier_m if config.fast_outlier_m is not None else 1e-3
     for _ in range(config.fast_iterations - 1):
-        new = _f.box_outliers(Z, s, hw, min_points, exclude, float(config.cutoff), floor, nt)
+        new = _f.box_outliers(Z, s, hw, min_points, exclude, float(config.cutoff), floor, nt,
+                              z_ref)
         if np.array_equal(new, exclude):
             break
         exclude = new
     normal, z_s, slope, dev, rms, n_pts, n_used, status = _f.box_planes(Z, s, hw, min_points, g,
-                                                                        exclude, nt)
+                                                                        exclude, nt, z_ref)
     fitted = status == _k.OK
     hw2 = max(1, hw // 2)
-    half_planes = _f.box_planes(Z, s, hw2, 3, g, exclude, nt)
+    half_planes = _f.box_planes(Z, s, hw2, 3, g, exclude, nt, z_ref, False)
     half, z_half = half_planes[0], half_planes[1]
     disagree = _f.quadrant_disagreement(normal, half, hw2)
     # a quadrant's normal is noisy: its LS tilt error is about rms / sqrt(sum dx^2), with
@@ -372,8 +376,11 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
         # the consensus windows' points: every cell, or a lattice of at most about
         # fast_consensus_points per window
         cstride = max(1, int(math.floor(math.sqrt(off_r.size / config.fast_consensus_points))))
+        # the choice between candidates is made on a lattice twice as coarse (a quarter
+        # of the points) when that still leaves fast_consensus_points / 4 per window
+        sel = cstride * 2 if off_r.size >= 4 * config.fast_consensus_points else cstride
         tau = np.full(blocks.shape[0], np.nan)
-        _c.consensus_planes(Z, s, hw, hw2, config.fast_tile, cstride, robust, blocks,
+        _c.consensus_planes(Z, s, hw, hw2, config.fast_tile, cstride, sel, robust, blocks,
                             _SCALES[config.scale], float(config.cutoff), t, g, half, z_half,
                             normal, z_s, slope, dev, n_in, tau)
         if config.refine_steps > 1:

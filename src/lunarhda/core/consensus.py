@@ -101,38 +101,52 @@ def tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_hal
 
 
 @njit
+def _median_sq_residual(Z, s, r, c, hw, stride, rt, ct, zt, plane, work):
+    """Median squared residual of a plane over cell (r, c)'s window sub-grid; (med, n)."""
+    rows, cols = Z.shape
+    n = 0
+    for rr in range(max(0, r - hw), min(rows, r + hw + 1), stride):
+        for cc in range(max(0, c - hw), min(cols, c + hw + 1), stride):
+            z = Z[rr, cc]
+            if math.isfinite(z):
+                res = (plane[0] * (cc - ct) * s + plane[1] * (rr - rt) * s
+                       + plane[2] * (z - zt) + plane[3])
+                work[n] = res * res
+                n += 1
+    if n < 4:
+        return math.nan, n
+    return kth_smallest(work, n, n // 2), n
+
+
+@njit
 def block_threshold(Z, s, r, c, hw, stride, rt, ct, zt, cand, k, scale_form, cutoff, n_trials,
                     work):
     """Inlier threshold tau (m) of a block: LMedS over its candidates on cell (r, c)'s window.
 
-    The medians are taken on the window's sub-grid of every ``stride``-th row and
-    column (a scale estimate needs a few hundred points, not thousands).
+    The candidate is chosen by its median on the window's sub-grid of every
+    ``2 stride``-th row and column, and its median is then taken again on the finer
+    sub-grid of every ``stride``-th (the scale needs several hundred points to be
+    stable; the choice needs fewer).
 
     The best median squared residual gives eq. 9's scale (Rousseeuw's form
     ``1.4826 (1 + 5/(n - 3)) sqrt(med)`` times ``cutoff``, or the thesis's
     ``sqrt(1.4826 (1 + 5/(t - 3)) med)``). Returns (tau, best candidate index);
     (nan, -1) when the window has fewer than 4 known cells.
     """
-    rows, cols = Z.shape
     best = math.inf
     ibest = -1
-    n = 0
     for i in range(k):
-        n = 0
-        for rr in range(max(0, r - hw), min(rows, r + hw + 1), stride):
-            for cc in range(max(0, c - hw), min(cols, c + hw + 1), stride):
-                z = Z[rr, cc]
-                if math.isfinite(z):
-                    res = (cand[i, 0] * (cc - ct) * s + cand[i, 1] * (rr - rt) * s
-                           + cand[i, 2] * (z - zt) + cand[i, 3])
-                    work[n] = res * res
-                    n += 1
-        if n < 4:
-            return math.nan, -1
-        med = kth_smallest(work, n, n // 2)
+        med, n = _median_sq_residual(Z, s, r, c, hw, 2 * stride, rt, ct, zt, cand[i], work)
+        if not math.isfinite(med):
+            break
         if med < best:
             best = med
             ibest = i
+    if ibest < 0:
+        return math.nan, -1
+    best, n = _median_sq_residual(Z, s, r, c, hw, stride, rt, ct, zt, cand[ibest], work)
+    if not math.isfinite(best):
+        return math.nan, -1
     if scale_form == SCALE_THESIS:
         thr2 = 1.4826 * (1.0 + 5.0 / (n_trials - 3)) * best
     else:
@@ -185,7 +199,7 @@ def _block_setup(Z, s, robust, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, 
 
 @njit(parallel=True)
 def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride: int,
-                     robust: np.ndarray, blocks: np.ndarray, scale_form: int, cutoff: float,
+                     sel_stride: int, robust: np.ndarray, blocks: np.ndarray, scale_form: int, cutoff: float,
                      n_trials: int, g: np.ndarray, normal_half: np.ndarray, z_half: np.ndarray,
                      normal: np.ndarray, z_s: np.ndarray, slope: np.ndarray, rough: np.ndarray,
                      n_inliers: np.ndarray, tau_out: np.ndarray):
@@ -197,8 +211,9 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
     s : cell size, m
     hw, q : window half width and half-size-window half width, cells
     tile : block side, cells
-    stride : the windows' points are the cells whose row and column are multiples of
-        ``stride`` (1: every cell)
+    stride : the windows' points for the refit are the cells whose row and column are
+        multiples of ``stride`` (1: every cell)
+    sel_stride : the same for choosing the candidate (a multiple of ``stride``)
     robust : (rows, cols) bool
     blocks : (B, 4) int64, ``r0, r1, c0, c1`` of each block to process (at most
         ``tile`` cells a side)
@@ -231,31 +246,37 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
         h = lr1 - lr0
         w = lc1 - lc0
         S = np.zeros((h + 1, w + 1, 11))
-        Kn = np.zeros((h + 1, w + 1))
         best = np.full((tile, tile), math.inf)
         bm = np.zeros((tile, tile, 10))
-        # known-cell counts (the n of the MSAC score)
-        for i in range(h):
+        # pass 1, on the coarser lattice of ``sel_stride``: each candidate's MSAC score
+        # for every robust cell, from tables of two sums (inlier count, inlier squared
+        # residuals) and the known-cell count. Pass 2, on the ``stride`` lattice: the
+        # full moment tables, only for the candidates that won some cell (two or three).
+        sr0 = (max(0, r0 - hw) + sel_stride - 1) // sel_stride
+        sr1 = (min(rows, r1 + hw) + sel_stride - 1) // sel_stride
+        sc0 = (max(0, c0 - hw) + sel_stride - 1) // sel_stride
+        sc1 = (min(cols, c1 + hw) + sel_stride - 1) // sel_stride
+        hs = sr1 - sr0
+        ws = sc1 - sc0
+        Kn = np.zeros((hs + 1, ws + 1))
+        for i in range(hs):
             acc = 0.0
-            for j in range(w):
-                if math.isfinite(Z[(lr0 + i) * stride, (lc0 + j) * stride]):
+            for j in range(ws):
+                if math.isfinite(Z[(sr0 + i) * sel_stride, (sc0 + j) * sel_stride]):
                     acc += 1.0
                 Kn[i + 1, j + 1] = Kn[i, j + 1] + acc
-        # pass 1: each candidate's MSAC score for every robust cell, from a table of two
-        # sums (inlier count, inlier squared residuals); pass 2: the full moment tables
-        # only for the candidates that won some cell (two or three of up to ten)
-        S2 = np.zeros((h + 1, w + 1, 2))
+        S2 = np.zeros((hs + 1, ws + 1, 2))
         bk = np.full((tile, tile), -1, np.int64)
         for kk in range(k):
-            _inlier_tables(Z, s, stride, lr0, lc0, h, w, rt, ct, zt, cand[kk], tau2, S2, 2)
+            _inlier_tables(Z, s, sel_stride, sr0, sc0, hs, ws, rt, ct, zt, cand[kk], tau2, S2, 2)
             for r in range(r0, r1):
-                wr0 = (max(0, r - hw) + stride - 1) // stride - lr0
-                wr1 = (min(rows, r + hw + 1) + stride - 1) // stride - lr0
+                wr0 = (max(0, r - hw) + sel_stride - 1) // sel_stride - sr0
+                wr1 = (min(rows, r + hw + 1) + sel_stride - 1) // sel_stride - sr0
                 for c in range(c0, c1):
                     if not robust[r, c]:
                         continue
-                    wc0 = (max(0, c - hw) + stride - 1) // stride - lc0
-                    wc1 = (min(cols, c + hw + 1) + stride - 1) // stride - lc0
+                    wc0 = (max(0, c - hw) + sel_stride - 1) // sel_stride - sc0
+                    wc1 = (min(cols, c + hw + 1) + sel_stride - 1) // sel_stride - sc0
                     n_in = S2[wr1, wc1, 0] - S2[wr0, wc1, 0] - S2[wr1, wc0, 0] + S2[wr0, wc0, 0]
                     ssr = S2[wr1, wc1, 1] - S2[wr0, wc1, 1] - S2[wr1, wc0, 1] + S2[wr0, wc0, 1]
                     nk = Kn[wr1, wc1] - Kn[wr0, wc1] - Kn[wr1, wc0] + Kn[wr0, wc0]
@@ -363,8 +384,16 @@ def _refit_from_moments(Z, s, r, c, rt, ct, zt, mom, g, normal, z_s, slope, roug
     n_inliers[r, c] = int(n + 0.5)
 
 
-def consensus_reference(Z, s, hw, q, tile, stride, robust, blocks, scale_form, cutoff,
-                        n_trials, g, normal_half, z_half, normal, z_s):
+def _window_points(Z, rr, cc, stride, s, rt, ct, zt):
+    rr, cc = rr[rr % stride == 0], cc[cc % stride == 0]
+    R, C = np.meshgrid(rr, cc, indexing="ij")
+    zz = Z[R, C]
+    ok = np.isfinite(zz)
+    return np.column_stack([(C[ok] - ct) * s, (R[ok] - rt) * s, zz[ok] - zt])
+
+
+def consensus_reference(Z, s, hw, q, tile, stride, sel_stride, robust, blocks, scale_form,
+                        cutoff, n_trials, g, normal_half, z_half, normal, z_s):
     """``consensus_planes`` window by window with plain NumPy (slow; the tests' oracle).
 
     Candidates and the block threshold come from the same ``_block_setup`` (they are
@@ -393,18 +422,16 @@ def consensus_reference(Z, s, hw, q, tile, stride, robust, blocks, scale_form, c
                     continue
                 rr = np.arange(max(0, r - hw), min(rows, r + hw + 1))
                 cc = np.arange(max(0, c - hw), min(cols, c + hw + 1))
-                rr, cc = rr[rr % stride == 0], cc[cc % stride == 0]
-                R, C = np.meshgrid(rr, cc, indexing="ij")
-                zz = Z[R, C]
-                ok = np.isfinite(zz)
-                P = np.column_stack([(C[ok] - ct) * s, (R[ok] - rt) * s, zz[ok] - zt])
-                scores, sets = [], []
+                scores = []
+                P = _window_points(Z, rr, cc, sel_stride, s, rt, ct, zt)
                 for i in range(k):
                     res = P @ cand[i, :3] + cand[i, 3]
                     inl = res * res <= tau * tau
                     scores.append(np.sum(res[inl] ** 2) + (P.shape[0] - inl.sum()) * tau * tau)
-                    sets.append(inl)
-                Q = P[sets[int(np.argmin(scores))]]
+                i = int(np.argmin(scores))
+                P = _window_points(Z, rr, cc, stride, s, rt, ct, zt)
+                res = P @ cand[i, :3] + cand[i, 3]
+                Q = P[res * res <= tau * tau]
                 if Q.shape[0] < 3:
                     continue
                 cen = Q.mean(axis=0)

@@ -47,28 +47,46 @@ def squared_distance_cells(target: np.ndarray) -> np.ndarray:
     """Squared distance, in cells^2, from every cell to the nearest True cell of ``target``.
 
     ``target`` must hold at least one True cell (the caller handles the empty map).
+    Lines are processed in a few chunks, each with its own work buffers. The column
+    pass is a two-way sweep (the input is binary); the row pass is the parabola
+    envelope.
     """
     rows, cols = target.shape
     big = 4.0 * float(rows + cols) ** 2     # above any true squared distance
     D = np.empty((rows, cols))
-    for c in prange(cols):
-        f = np.empty(rows)
-        d = np.empty(rows)
-        v = np.empty(rows, np.int64)
-        z = np.empty(rows + 1)
-        for r in range(rows):
-            f[r] = 0.0 if target[r, c] else big
-        _edt_1d(f, rows, d, v, z)
-        for r in range(rows):
-            D[r, c] = d[r]
-    for r in prange(rows):
-        f = np.empty(cols)
-        d = np.empty(cols)
-        v = np.empty(cols, np.int64)
-        z = np.empty(cols + 1)
-        for c in range(cols):
-            f[c] = D[r, c]
-        _edt_1d(f, cols, d, v, z)
-        for c in range(cols):
-            D[r, c] = d[c]
+    n = max(rows, cols)
+    nch = min(8, n)
+    for ch in prange(nch):
+        f = np.empty(n)
+        d = np.empty(n)
+        v = np.empty(n, np.int64)
+        z = np.empty(n + 1)
+        for c in range(ch * cols // nch, (ch + 1) * cols // nch):
+            # the first pass is on a binary map: the nearest target in the column by a
+            # forward and a backward sweep (no parabolas needed)
+            last = -1
+            for r in range(rows):
+                if target[r, c]:
+                    last = r
+                d[r] = big if last < 0 else float((r - last) * (r - last))
+            last = -1
+            for r in range(rows - 1, -1, -1):
+                if target[r, c]:
+                    last = r
+                if last >= 0:
+                    dd = float((last - r) * (last - r))
+                    if dd < d[r]:
+                        d[r] = dd
+                D[r, c] = d[r]
+    for ch in prange(nch):
+        f = np.empty(n)
+        d = np.empty(n)
+        v = np.empty(n, np.int64)
+        z = np.empty(n + 1)
+        for r in range(ch * rows // nch, (ch + 1) * rows // nch):
+            for c in range(cols):
+                f[c] = D[r, c]
+            _edt_1d(f, cols, d, v, z)
+            for c in range(cols):
+                D[r, c] = d[c]
     return D

@@ -53,8 +53,8 @@ def _add_row(Z, exclude, r, z_ref, sign, V):
 
 
 @njit
-def _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, r_start, r_end, full, cutoff, floor,
-               normal, z_s, slope, dev, rms, n_known, n_used, status, new_exclude):
+def _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, r_start, r_end, full, extras, cutoff,
+               floor, normal, z_s, slope, dev, rms, n_known, n_used, status, new_exclude):
     """Rows ``[r_start, r_end)`` of ``box_planes`` / ``box_outliers``.
 
     Sliding window sums: ``V`` holds, per column, the moments of the rows inside the
@@ -140,28 +140,16 @@ def _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, r_start, r_end, full, cu
             normal[r, c, 0] = vx
             normal[r, c, 1] = vy
             normal[r, c, 2] = vz
-            slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
             z_s[r, c] = zl + z_ref
-            dev[r, c] = abs(Z[r, c] - z_ref - zl)
-            rms[r, c] = math.sqrt(max(lam, 0.0))
-
-
-@njit
-def _mean_known(Z):
-    z_ref = 0.0
-    cnt = 0
-    rows, cols = Z.shape
-    for r in range(rows):
-        for c in range(cols):
-            if math.isfinite(Z[r, c]):
-                z_ref += Z[r, c]
-                cnt += 1
-    return z_ref / max(cnt, 1)
+            if extras:
+                slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
+                dev[r, c] = abs(Z[r, c] - z_ref - zl)
+                rms[r, c] = math.sqrt(max(lam, 0.0))
 
 
 @njit(parallel=True)
 def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
-               exclude: np.ndarray, n_threads: int):
+               exclude: np.ndarray, n_threads: int, z_ref: float, extras: bool = True):
     """Orthogonal least-squares plane of every window (clipped at the map edge).
 
     Cells marked in ``exclude`` (outliers) take no part in any window's fit, but get
@@ -175,9 +163,11 @@ def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
     rms : (rows, cols), m, RMS orthogonal residual of the window;
     n_known : int32, known cells in the window; n_used : int32, those not excluded;
     status : int8 (``TOO_FEW_POINTS`` when fewer than ``min_points`` are known)
+
+    ``z_ref`` (m) is subtracted from every height for conditioning (the mean height
+    is a good choice); without ``extras`` slope, dev and rms stay NaN.
     """
     rows, cols = Z.shape
-    z_ref = _mean_known(Z)
     normal = np.empty((rows, cols, 3))
     z_s = np.empty((rows, cols))
     slope = np.empty((rows, cols))
@@ -190,14 +180,14 @@ def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
     nch = max(1, min(n_threads, rows // (2 * hw + 1)))
     for k in prange(nch):
         _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, k * rows // nch,
-                   (k + 1) * rows // nch, True, 0.0, 0.0, normal, z_s, slope, dev, rms,
+                   (k + 1) * rows // nch, True, extras, 0.0, 0.0, normal, z_s, slope, dev, rms,
                    n_known, n_used, status, dummy)
     return normal, z_s, slope, dev, rms, n_known, n_used, status
 
 
 @njit(parallel=True)
 def box_outliers(Z: np.ndarray, s: float, hw: int, min_points: int, exclude: np.ndarray,
-                 cutoff: float, floor: float, n_threads: int) -> np.ndarray:
+                 cutoff: float, floor: float, n_threads: int, z_ref: float) -> np.ndarray:
     """Cells that stick out of their own window's plane, fitted without ``exclude``.
 
     The plane is the window's vertical least-squares plane (a detector; the planes
@@ -209,7 +199,6 @@ def box_outliers(Z: np.ndarray, s: float, hw: int, min_points: int, exclude: np.
     else.
     """
     rows, cols = Z.shape
-    z_ref = _mean_known(Z)
     out = np.zeros((rows, cols), np.bool_)
     f2 = np.zeros((1, 1))
     f3 = np.zeros((1, 1, 3))
@@ -219,7 +208,7 @@ def box_outliers(Z: np.ndarray, s: float, hw: int, min_points: int, exclude: np.
     nch = max(1, min(n_threads, rows // (2 * hw + 1)))
     for k in prange(nch):
         _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, k * rows // nch,
-                   (k + 1) * rows // nch, False, cutoff, floor, f3, f2, f2, f2, f2, i4, i4,
+                   (k + 1) * rows // nch, False, False, cutoff, floor, f3, f2, f2, f2, f2, i4, i4,
                    i1, out)
     return out
 
