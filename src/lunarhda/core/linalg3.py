@@ -81,9 +81,9 @@ def plane_eigvec_sym3(a00, a01, a02, a11, a12, a22):
     A plane fit's covariance has one small eigenvalue (noise and curvature) and two
     large ones (the window's extent). The adjugate ``adj(A) = det(A) A^-1`` (no
     division, fine when ``A`` is singular) has the wanted eigenvector as its dominant
-    one, with ratio ``rho = lam0 / lam1``; squaring it four times (normalised) takes
-    that ratio to ``rho^16``, below 1e-16 for ``rho <= 0.1``, i.e. for any window whose
-    RMS residual is under a third of its extent. Otherwise (nearly repeated
+    one, with ratio ``rho = lam0 / lam1``; squaring it three times (normalised) takes
+    that ratio to ``rho^8``, below 1e-16 for ``rho <= 0.01``, i.e. for any window whose
+    RMS residual is under a tenth of its extent. Otherwise (nearly repeated
     eigenvalues, line-like data) Smith's closed form is used. Same return values as
     ``smallest_eigvec_sym3``, about 3x faster.
     """
@@ -93,7 +93,7 @@ def plane_eigvec_sym3(a00, a01, a02, a11, a12, a22):
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
     c12 = a01 * a02 - a00 * a12
-    for _ in range(4):
+    for _ in range(3):
         t = c00 + c11 + c22
         if not (t > 0.0 and math.isfinite(t)):
             return smallest_eigvec_sym3(a00, a01, a02, a11, a12, a22)
@@ -131,6 +131,6 @@ def plane_eigvec_sym3(a00, a01, a02, a11, a12, a22):
     p12 = (a11 * a22 - a12 * a12 + a00 * a22 - a02 * a02 + a00 * a11 - a01 * a01
            - lam * s12)                          # lam1 * lam2
     lam1 = 0.5 * (s12 - math.sqrt(max(s12 * s12 - 4.0 * p12, 0.0)))
-    if not (lam1 > 0.0 and max(lam, 0.0) <= 0.1 * lam1):
+    if not (lam1 > 0.0 and max(lam, 0.0) <= 0.01 * lam1):
         return smallest_eigvec_sym3(a00, a01, a02, a11, a12, a22)
     return vx, vy, vz, lam, True
