@@ -362,12 +362,13 @@ def _refit_from_moments(Z, s, r, c, rt, ct, zt, mom, g, normal, z_s, slope, roug
     n = mom[0]
     if n < 3.0:
         return
-    mx = mom[1] / n
-    my = mom[2] / n
-    mz = mom[3] / n
-    vx, vy, vz, lam, ok = plane_eigvec_sym3(mom[4] / n - mx * mx, mom[5] / n - mx * my,
-                                               mom[7] / n - mx * mz, mom[6] / n - my * my,
-                                               mom[8] / n - my * mz, mom[9] / n - mz * mz)
+    inv = 1.0 / n
+    mx = mom[1] * inv
+    my = mom[2] * inv
+    mz = mom[3] * inv
+    vx, vy, vz, lam, ok = plane_eigvec_sym3(mom[4] * inv - mx * mx, mom[5] * inv - mx * my,
+                                            mom[7] * inv - mx * mz, mom[6] * inv - my * my,
+                                            mom[8] * inv - my * mz, mom[9] * inv - mz * mz)
     if not ok or abs(vz) <= 1e-12:
         return
     if vz < 0:

@@ -105,15 +105,16 @@ def _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, r_start, r_end, full, ex
                 if full:
                     status[r, c] = TOO_FEW_POINTS
                 continue
-            mx = (P[c1, 1] - P[c0, 1]) / n
-            my = (P[c1, 2] - P[c0, 2]) / n
-            mz = (P[c1, 3] - P[c0, 3]) / n
-            sxx = (P[c1, 4] - P[c0, 4]) / n - mx * mx
-            sxy = (P[c1, 5] - P[c0, 5]) / n - mx * my
-            syy = (P[c1, 6] - P[c0, 6]) / n - my * my
-            sxz = (P[c1, 7] - P[c0, 7]) / n - mx * mz
-            syz = (P[c1, 8] - P[c0, 8]) / n - my * mz
-            szz = (P[c1, 9] - P[c0, 9]) / n - mz * mz
+            inv_n = 1.0 / n
+            mx = (P[c1, 1] - P[c0, 1]) * inv_n
+            my = (P[c1, 2] - P[c0, 2]) * inv_n
+            mz = (P[c1, 3] - P[c0, 3]) * inv_n
+            sxx = (P[c1, 4] - P[c0, 4]) * inv_n - mx * mx
+            sxy = (P[c1, 5] - P[c0, 5]) * inv_n - mx * my
+            syy = (P[c1, 6] - P[c0, 6]) * inv_n - my * my
+            sxz = (P[c1, 7] - P[c0, 7]) * inv_n - mx * mz
+            syz = (P[c1, 8] - P[c0, 8]) * inv_n - my * mz
+            szz = (P[c1, 9] - P[c0, 9]) * inv_n - mz * mz
             if not full:
                 # outlier rounds: the vertical least-squares plane (a 2 x 2 solve; a
                 # detector needs no eigen-solver) and eq. 10's rule with the cell's own
