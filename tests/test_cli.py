@@ -73,6 +73,7 @@ def test_scan_then_designate_round_trip(demo_dir, tmp_path):
     fast = json.loads((tmp_path / "f" / "result.json").read_text())
     assert fast["parameters"]["lmeds"]["method"] == "fast"
     assert fast["parameters"]["lmeds"]["refine_steps"] == 5
+    assert fast["parameters"]["lmeds"]["fast_robust"] == "consensus"
     assert 62 <= fast["target"]["x"] <= 80 and 41 <= fast["target"]["y"] <= 59
 
 

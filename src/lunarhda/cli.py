@@ -61,7 +61,11 @@ def _add_hda_options(p):
                    help="LMedS robust scale: Rousseeuw & Leroy, or eq. 9-10 as printed")
     p.add_argument("--method", choices=("exact", "fast"), default="exact",
                    help="smooth planes: LMedS on every window point, or the full-resolution "
-                        "method (least squares from summed-area tables, LMedS where needed)")
+                        "method (sliding-window least squares, robust refits where windows "
+                        "are not one plane)")
+    p.add_argument("--fast-robust", choices=("consensus", "window"), default="consensus",
+                   help="with --method fast: robust refits from candidate planes shared by "
+                        "16 x 16-cell blocks (default), or subsampled LMedS window by window")
     p.add_argument("--refine-steps", type=_num(int, 1, lo_open=False), default=1, metavar="N",
                    help="inlier selections + refits after LMedS (1 = the thesis; more = "
                         "concentration steps)")
@@ -72,7 +76,8 @@ def _add_hda_options(p):
 
 def _hda_config(a, gsd=None) -> HdaConfig:
     return HdaConfig(planes=PlaneFitConfig(footprint_m=a.footprint, scale=a.scale, method=a.method,
-                                           refine_steps=a.refine_steps),
+                                           refine_steps=a.refine_steps,
+                                           fast_robust=a.fast_robust),
                      thresholds=HazardThresholds.from_degrees(a.slope_tol, a.roughness_tol),
                      strategy=a.strategy, distance_form=a.distance_form, gsd_m=gsd)
 

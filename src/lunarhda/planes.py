@@ -109,15 +109,16 @@ class PlaneFitConfig:
         the iterated one much less (see ``benchmarks/bench_fullres.py``).
     method : {"exact", "fast"}
         ``"exact"``: LMedS on every window point (the thesis's algorithm). ``"fast"``:
-        least-squares planes from summed-area tables everywhere, LMedS on a strided
-        sub-grid of the window only where the window holds outliers or is not planar
-        (``fit_planes_fast``; square footprint and ``roughness="cell"`` only).
+        sliding-window least-squares planes everywhere with the outlier cells left out,
+        and robust fits only where a window is not one plane (``fit_planes_fast``;
+        square footprint and ``roughness="cell"`` only).
     fast_max_points : int
-        Largest sub-grid the fast method scores LMedS on (stride chosen to fit).
+        Largest sub-grid the fast method scores LMedS on (stride chosen to fit) with
+        ``fast_robust="window"``, and runs the concentration steps on.
     fast_outlier_m : float or None
         Smallest deviation (m) that makes a cell an outlier (default 1 mm); above it a
-        cell is an outlier when its orthogonal deviation from its own window's plane
-        exceeds ``cutoff`` robust standard deviations of that window (eq. 10's rule).
+        cell is an outlier when its deviation from its own window's plane exceeds
+        ``cutoff`` times that window's RMS residual (eq. 10's rule).
     fast_iterations : int
         Rounds of (fit with the outliers left out, find the outliers again).
     fast_planarity_deg : float
@@ -307,23 +308,36 @@ def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None) ->
 
 def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fast"),
                     rng=None) -> SmoothPlanes:
-    """Full-resolution smooth planes: O(1) least squares, LMedS only where needed.
+    """Full-resolution smooth planes: O(1) least squares, robust fits only where needed.
 
-    1. Every window's orthogonal least-squares plane from summed-area tables of the
-       point moments (``core.fastplanes.box_planes``): cost independent of the footprint.
-    2. Cells that stick out of their own window's plane by more than ``cutoff`` robust
-       standard deviations (rocks, holes) are outliers: they are left out of the sums
-       and the planes fitted again, ``fast_iterations`` rounds at most. This is eq. 10's
-       inlier selection, decided once per cell for all windows instead of per window.
+    1. Cells that stick out of their own window's (vertical least-squares) plane by more
+       than ``cutoff`` times the window's RMS residual (rocks, holes) are outliers: they
+       are left out of the sums and the planes fitted again, ``fast_iterations`` rounds
+       at most (``core.fastplanes.box_outliers``). This is eq. 10's inlier selection,
+       decided once per cell for all windows instead of per window.
+    2. Every window's orthogonal least-squares plane without the outliers, from sliding
+       window sums of the point moments (``core.fastplanes.box_planes``): cost
+       independent of the footprint.
     3. Windows that are not one plane (a half-size quadrant plane tilted more than
-       ``fast_planarity_deg`` from the window's: a slope break, whose two faces are each
-       other's outliers) get LMedS with the same triples, scale and concentration steps
-       as ``fit_planes``, scored on a strided sub-grid of at most ``fast_max_points``
-       points, then refined on the whole window (``fast_full_refine``).
+       ``max(fast_planarity_deg, 4 x its noise)`` from the window's: a slope break or a
+       crater wall, whose parts are each other's outliers) get a robust fit.
+       ``fast_robust="consensus"`` (default, ``core.consensus``): candidate planes shared
+       by ``fast_tile``-cell blocks, one LMedS scale per block, the MSAC choice and the
+       least-squares refit of every window in O(1) from summed-area tables of the
+       candidates' inliers; ``refine_steps > 1`` adds concentration steps window by
+       window (``core.fastplanes.concentrate``). ``"window"``: LMedS window by window
+       with the same triples, scale and concentration steps as ``fit_planes``, scored
+       on a strided sub-grid of at most ``fast_max_points`` points, then refined on the
+       whole window (``fast_full_refine``).
 
-    Agreement with ``fit_planes`` (exact) is tested on the built-in terrains: slope
-    within 0.5 deg and the same hazard class on at least 99.5 % of cells.
-    ``n_inliers`` counts sub-grid points where LMedS ran and all points elsewhere.
+    Agreement with ``fit_planes`` (exact) is tested on the five built-in terrains
+    (``tests/test_planes.py``): the exact LMedS with the thesis's t = 4 triples does not
+    agree with itself (another seed) to 0.5 deg on most cells, so the test asks the fast
+    method to agree with it at least as well as it agrees with itself, on slope and on
+    the hazard class. ``benchmarks/bench_fullres.py`` prints the table, and the same
+    against a converged LMedS (50 trials, 10 concentration steps).
+    ``n_inliers`` counts the points of the final least-squares fit (lattice points where
+    the consensus ran).
     """
 
     from .core import consensus as _c

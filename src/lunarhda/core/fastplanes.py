@@ -1,17 +1,20 @@
-"""Full-resolution smooth planes: O(1) least-squares planes plus LMedS where needed.
+"""Full-resolution smooth planes: O(1) least-squares planes, robust fits where needed.
 
 1. ``box_planes``: for every cell, the orthogonal least-squares plane of its
-   ``(2 hw + 1)^2`` window from summed-area tables of the point moments (count, x, y, z
-   and their products), so the cost per cell does not grow with the footprint. It
-   returns the plane, its RMS orthogonal residual, and the cell's deviation from its own
-   plane.
-2. The caller (``planes.fit_planes_fast``) marks cells that stick out of their own
-   window's plane (rocks, holes) as outliers, leaves them out of the tables and fits
-   again (``exclude``); then compares every window's plane with its four half-size
-   quadrant planes (``quadrant_disagreement``) to find windows that are not one plane
-   (slope breaks), and runs ``lmeds_robust`` on those only: LMedS as in ``core.lmeds``,
-   scored on a strided sub-grid of the window with the least-squares planes as extra
-   candidates, then refined on the whole window.
+   ``(2 hw + 1)^2`` window from the point moments (count, x, y, z and their products),
+   summed by sliding windows (one row enters and one leaves the column sums per step,
+   then a prefix sum along the row), so the cost per cell does not grow with the
+   footprint and no map-sized table is stored. It returns the plane, its RMS orthogonal
+   residual, and the cell's deviation from its own plane.
+2. ``box_outliers``: the same sums with a vertical least-squares fit, returning only
+   the cells that stick out of their own window's plane (rocks, holes). The caller
+   (``planes.fit_planes_fast``) leaves them out of the sums (``exclude``) and repeats.
+3. ``quadrant_disagreement`` compares every window's plane with its four half-size
+   quadrant planes to find windows that are not one plane (slope breaks, crater walls).
+   Those get a robust fit: ``core.consensus`` (default), or ``lmeds_robust`` here, LMedS
+   as in ``core.lmeds`` scored on a strided sub-grid of the window with the
+   least-squares planes as extra candidates, then refined on the whole window.
+   ``concentrate`` runs further concentration steps from any starting planes.
 """
 from __future__ import annotations
 
