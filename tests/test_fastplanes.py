@@ -46,12 +46,11 @@ def _window_lstsq(Z, s, hw, exclude, r, c):
 @pytest.mark.kernels
 @pytest.mark.parametrize("seed,hw", [(0, 3), (1, 5)])
 def test_box_planes_match_per_window_eigh(seed, hw):
-    Z = _rough_map(seed)
-    exclude = np.random.default_rng(seed + 9).random(Z.shape) < 0.05
     s = 0.2
-    for n_threads in (1, 3):                 # chunked rows must not change any value
-        normal, z_s, slope, dev, rms, nk, nu, status = F.box_planes(Z, s, hw, 4, G, exclude,
-                                                                    n_threads, 0.3)
+    for rows in (30, 70):                    # one chunk of rows (32 each), and three
+        Z = _rough_map(seed, (rows, 30))
+        exclude = np.random.default_rng(seed + 9).random(Z.shape) < 0.05
+        normal, z_s, slope, dev, rms, nk, nu, status = F.box_planes(Z, s, hw, 4, G, exclude, 0.3)
         for r in range(Z.shape[0]):
             for c in range(Z.shape[1]):
                 if not np.isfinite(Z[r, c]):
@@ -61,11 +60,13 @@ def test_box_planes_match_per_window_eigh(seed, hw):
                 assert (nk[r, c], nu[r, c]) == (n_known, n_used)
                 assert status[r, c] == 0
                 np.testing.assert_allclose(normal[r, c], v, atol=1e-9)
-                assert z_s[r, c] == pytest.approx(zs, abs=1e-9)
-                assert dev[r, c] == pytest.approx(abs(Z[r, c] - zs), abs=1e-9)
+                # rel: a few windows (holes, excluded cells) are nearly vertical planes,
+                # whose height at the cell is ill-conditioned
+                assert z_s[r, c] == pytest.approx(zs, abs=1e-9, rel=1e-9)
+                assert dev[r, c] == pytest.approx(abs(Z[r, c] - zs), abs=1e-9, rel=1e-9)
                 assert rms[r, c] == pytest.approx(rm, abs=1e-9)
                 assert slope[r, c] == pytest.approx(np.arccos(v[2]), abs=1e-9)
-        light = F.box_planes(Z, s, hw, 4, G, exclude, n_threads, 0.3, False)
+        light = F.box_planes(Z, s, hw, 4, G, exclude, 0.3, False)
         np.testing.assert_array_equal(light[0], normal)
         np.testing.assert_array_equal(light[1], z_s)
         assert np.isnan(light[2]).all() and np.isnan(light[4]).all()
@@ -76,7 +77,7 @@ def test_box_outliers_apply_eq10_rule_to_each_cells_own_vertical_fit():
     Z = _rough_map(3, holes=0.0)
     s, hw, cutoff, floor = 0.2, 4, 2.5, 1e-3
     exclude = np.zeros(Z.shape, bool)
-    out = F.box_outliers(Z, s, hw, 4, exclude, cutoff, floor, 2, 0.0)
+    out = F.box_outliers(Z, s, hw, 4, exclude, cutoff, floor, 0.0)
     expect = np.zeros(Z.shape, bool)
     rows, cols = Z.shape
     for r in range(rows):
@@ -145,8 +146,8 @@ def test_consensus_kernel_matches_window_by_window_reference(stride, sel_stride,
     Z = _slant_map(stride + sel_stride + 3 * scale_form)
     s, hw, q, tile = 0.1, 6, 3, 8
     exclude = np.zeros(Z.shape, bool)
-    normal, z_s = F.box_planes(Z, s, hw, 20, G, exclude, 2, 0.0)[:2]
-    half, z_half = F.box_planes(Z, s, q, 3, G, exclude, 2, 0.0, False)[:2]
+    normal, z_s = F.box_planes(Z, s, hw, 20, G, exclude, 0.0)[:2]
+    half, z_half = F.box_planes(Z, s, q, 3, G, exclude, 0.0, False)[:2]
     robust = np.isfinite(normal[:, :, 0]) & (np.random.default_rng(1).random(Z.shape) < 0.6)
     blocks = robust_blocks(robust, tile)
     ref_n, ref_slope, ref_rough, ref_in = C.consensus_reference(
@@ -217,3 +218,31 @@ def test_distance_transform_matches_scipy(shape, density):
     m.flat[rng.integers(m.size)] = True
     got = np.sqrt(squared_distance_cells(m))
     np.testing.assert_allclose(got, ndimage.distance_transform_edt(~m), atol=1e-12)
+
+
+def test_fast_planes_do_not_depend_on_the_number_of_threads():
+    import numba
+
+    z = _slant_map(7)
+    z = np.pad(z, 20, mode="reflect")
+    dem = Dem(z, 0.1)
+    cfg = PlaneFitConfig(footprint_m=1.5, method="fast", fast_tile=8)
+    n0 = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        a = fit_planes(dem, cfg, rng=0)
+    finally:
+        numba.set_num_threads(n0)
+    b = fit_planes(dem, cfg, rng=0)
+    assert a.robust_mask.any()
+    np.testing.assert_array_equal(a.slope_rad, b.slope_rad)
+    np.testing.assert_array_equal(a.roughness_m, b.roughness_m)
+    np.testing.assert_array_equal(a.status, b.status)
+
+
+def test_fast_planes_on_an_unmeasured_map_mark_every_cell_unknown():
+    z = np.full((30, 30), np.nan)
+    z[5:8, 5:8] = 1.0                          # a few cells, too few for any window
+    sp = fit_planes(Dem(z, 0.1), PlaneFitConfig(footprint_m=2.0, method="fast"), rng=0)
+    assert not sp.fitted.any() and np.isnan(sp.slope_rad).all()
+    assert (sp.status[np.isnan(z)] == 1).all()

@@ -38,7 +38,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from ._validate import as_rng, in_range, one_of, positive, positive_int
@@ -348,23 +347,21 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     off_r, off_c, hw, min_points, key, g = _prepare(dem, config, rng)
     Z = dem.z_m
     s = dem.cell_size_m
-    nt = numba.get_num_threads()
     known = np.isfinite(Z)
     # heights are taken relative to the mean for conditioning of the moment sums
     z_ref = float(Z[known].mean()) if known.any() else 0.0
     exclude = np.zeros(Z.shape, dtype=np.bool_)
     floor = config.fast_outlier_m if config.fast_outlier_m is not None else 1e-3
     for _ in range(config.fast_iterations - 1):
-        new = _f.box_outliers(Z, s, hw, min_points, exclude, float(config.cutoff), floor, nt,
-                              z_ref)
+        new = _f.box_outliers(Z, s, hw, min_points, exclude, float(config.cutoff), floor, z_ref)
         if np.array_equal(new, exclude):
             break
         exclude = new
     normal, z_s, slope, dev, rms, n_pts, n_used, status = _f.box_planes(Z, s, hw, min_points, g,
-                                                                        exclude, nt, z_ref)
+                                                                        exclude, z_ref)
     fitted = status == _k.OK
     hw2 = max(1, hw // 2)
-    half_planes = _f.box_planes(Z, s, hw2, 3, g, exclude, nt, z_ref, False)
+    half_planes = _f.box_planes(Z, s, hw2, 3, g, exclude, z_ref, False)
     half, z_half = half_planes[0], half_planes[1]
     disagree = _f.quadrant_disagreement(normal, half, hw2)
     # a quadrant's normal is noisy: its LS tilt error is about rms / sqrt(sum dx^2), with

@@ -267,6 +267,14 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
                 Kn[i + 1, j + 1] = Kn[i, j + 1] + acc
         S2 = np.zeros((hs + 1, ws + 1, 2))
         bk = np.full((tile, tile), -1, np.int64)
+        nkc = np.zeros((tile, tile))
+        for r in range(r0, r1):
+            wr0 = (max(0, r - hw) + sel_stride - 1) // sel_stride - sr0
+            wr1 = (min(rows, r + hw + 1) + sel_stride - 1) // sel_stride - sr0
+            for c in range(c0, c1):
+                wc0 = (max(0, c - hw) + sel_stride - 1) // sel_stride - sc0
+                wc1 = (min(cols, c + hw + 1) + sel_stride - 1) // sel_stride - sc0
+                nkc[r - r0, c - c0] = Kn[wr1, wc1] - Kn[wr0, wc1] - Kn[wr1, wc0] + Kn[wr0, wc0]
         for kk in range(k):
             _inlier_tables(Z, s, sel_stride, sr0, sc0, hs, ws, rt, ct, zt, cand[kk], tau2, S2, 2)
             for r in range(r0, r1):
@@ -279,8 +287,7 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
                     wc1 = (min(cols, c + hw + 1) + sel_stride - 1) // sel_stride - sc0
                     n_in = S2[wr1, wc1, 0] - S2[wr0, wc1, 0] - S2[wr1, wc0, 0] + S2[wr0, wc0, 0]
                     ssr = S2[wr1, wc1, 1] - S2[wr0, wc1, 1] - S2[wr1, wc0, 1] + S2[wr0, wc0, 1]
-                    nk = Kn[wr1, wc1] - Kn[wr0, wc1] - Kn[wr1, wc0] + Kn[wr0, wc0]
-                    score = ssr + (nk - n_in) * tau2
+                    score = ssr + (nkc[r - r0, c - c0] - n_in) * tau2
                     if score < best[r - r0, c - c0]:
                         best[r - r0, c - c0] = score
                         bk[r - r0, c - c0] = kk

@@ -29,6 +29,11 @@ from .lmeds import (DEGENERATE, OK, TOO_FEW_POINTS, UNKNOWN_CENTRE, kth_smallest
 from .rng import cell_stream
 
 
+# rows per parallel chunk: each chunk first sums a window of rows (about a tenth of its
+# work at a 51-row window); small maps still get a few chunks per thread
+CHUNK_ROWS = 32
+
+
 @njit
 def _add_row(Z, exclude, r, z_ref, sign, V):
     """Add (sign = 1) or remove (-1) row ``r``'s point moments to the column sums V."""
@@ -153,7 +158,7 @@ def _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, r_start, r_end, full, ex
 
 @njit(parallel=True)
 def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
-               exclude: np.ndarray, n_threads: int, z_ref: float, extras: bool = True):
+               exclude: np.ndarray, z_ref: float, extras: bool = True):
     """Orthogonal least-squares plane of every window (clipped at the map edge).
 
     Cells marked in ``exclude`` (outliers) take no part in any window's fit, but get
@@ -181,7 +186,7 @@ def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
     n_used = np.empty((rows, cols), np.int32)
     status = np.empty((rows, cols), np.int8)
     dummy = np.zeros((1, 1), np.bool_)
-    nch = max(1, min(n_threads, rows // (2 * hw + 1)))
+    nch = (rows + CHUNK_ROWS - 1) // CHUNK_ROWS
     for k in prange(nch):
         _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, k * rows // nch,
                    (k + 1) * rows // nch, True, extras, 0.0, 0.0, normal, z_s, slope, dev, rms,
@@ -191,7 +196,7 @@ def box_planes(Z: np.ndarray, s: float, hw: int, min_points: int, g: np.ndarray,
 
 @njit(parallel=True)
 def box_outliers(Z: np.ndarray, s: float, hw: int, min_points: int, exclude: np.ndarray,
-                 cutoff: float, floor: float, n_threads: int, z_ref: float) -> np.ndarray:
+                 cutoff: float, floor: float, z_ref: float) -> np.ndarray:
     """Cells that stick out of their own window's plane, fitted without ``exclude``.
 
     The plane is the window's vertical least-squares plane (a detector; the planes
@@ -209,7 +214,7 @@ def box_outliers(Z: np.ndarray, s: float, hw: int, min_points: int, exclude: np.
     i4 = np.zeros((1, 1), np.int32)
     i1 = np.zeros((1, 1), np.int8)
     g = np.zeros(3)
-    nch = max(1, min(n_threads, rows // (2 * hw + 1)))
+    nch = (rows + CHUNK_ROWS - 1) // CHUNK_ROWS
     for k in prange(nch):
         _box_chunk(Z, s, hw, min_points, g, exclude, z_ref, k * rows // nch,
                    (k + 1) * rows // nch, False, False, cutoff, floor, f3, f2, f2, f2, f2, i4, i4,
