@@ -315,8 +315,20 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
             for c in range(c0, c1):
                 if not robust[r, c] or not math.isfinite(best[r - r0, c - c0]):
                     continue
-                _refit_from_moments(Z, s, r, c, rt, ct, zt, bm[r - r0, c - c0], g,
-                                    normal, z_s, slope, rough, n_inliers)
+                i = r - r0
+                j = c - c0
+                ok, vx, vy, vz, zl = _refit_from_moments(
+                    (c - ct) * s, (r - rt) * s, bm[i, j, 0], bm[i, j, 1], bm[i, j, 2], bm[i, j, 3],
+                    bm[i, j, 4], bm[i, j, 5], bm[i, j, 6], bm[i, j, 7], bm[i, j, 8], bm[i, j, 9])
+                if not ok:
+                    continue
+                normal[r, c, 0] = vx
+                normal[r, c, 1] = vy
+                normal[r, c, 2] = vz
+                slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
+                z_s[r, c] = zl + zt
+                rough[r, c] = abs(Z[r, c] - zt - zl)
+                n_inliers[r, c] = int(bm[i, j, 0] + 0.5)
 
 
 @njit
@@ -364,32 +376,26 @@ def _inlier_tables(Z, s, stride, lr0, lc0, h, w, rt, ct, zt, plane, tau2, S, nf)
 
 
 @njit
-def _refit_from_moments(Z, s, r, c, rt, ct, zt, mom, g, normal, z_s, slope, rough, n_inliers):
-    """Orthogonal least-squares plane from inlier sums (N, x, y, z, xx, xy, yy, xz, yz, zz)."""
-    n = mom[0]
+def _refit_from_moments(x, y, n, sx, sy, sz, sxx, sxy, syy, sxz, syz, szz):
+    """Orthogonal least-squares plane from inlier sums, evaluated at (x, y) (local m).
+
+    Scalars in and out (a per-cell call with array arguments costs more than the fit).
+    Returns (ok, nx, ny, nz, z at (x, y)); normal up.
+    """
     if n < 3.0:
-        return
+        return False, 0.0, 0.0, 1.0, 0.0
     inv = 1.0 / n
-    mx = mom[1] * inv
-    my = mom[2] * inv
-    mz = mom[3] * inv
-    vx, vy, vz, lam, ok = plane_eigvec_sym3(mom[4] * inv - mx * mx, mom[5] * inv - mx * my,
-                                            mom[7] * inv - mx * mz, mom[6] * inv - my * my,
-                                            mom[8] * inv - my * mz, mom[9] * inv - mz * mz)
+    mx = sx * inv
+    my = sy * inv
+    mz = sz * inv
+    vx, vy, vz, lam, ok = plane_eigvec_sym3(sxx * inv - mx * mx, sxy * inv - mx * my,
+                                            sxz * inv - mx * mz, syy * inv - my * my,
+                                            syz * inv - my * mz, szz * inv - mz * mz)
     if not ok or abs(vz) <= 1e-12:
-        return
+        return False, 0.0, 0.0, 1.0, 0.0
     if vz < 0:
         vx, vy, vz = -vx, -vy, -vz
-    x = (c - ct) * s
-    y = (r - rt) * s
-    zl = mz - (vx * (x - mx) + vy * (y - my)) / vz
-    normal[r, c, 0] = vx
-    normal[r, c, 1] = vy
-    normal[r, c, 2] = vz
-    slope[r, c] = math.acos(min(1.0, abs(vx * g[0] + vy * g[1] + vz * g[2])))
-    z_s[r, c] = zl + zt
-    rough[r, c] = abs(Z[r, c] - zt - zl)
-    n_inliers[r, c] = int(n + 0.5)
+    return True, vx, vy, vz, mz - (vx * (x - mx) + vy * (y - my)) / vz
 
 
 def _window_points(Z, rr, cc, stride, s, rt, ct, zt):
