@@ -8,12 +8,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from lunarhda.core import consensus as C
 from lunarhda.core import fastplanes as F
-from lunarhda.core.linalg3 import plane_eigvec_sym3
 from lunarhda.planes import PlaneFitConfig, fit_planes, robust_blocks
 from lunarhda.terrain import Dem, add_mesa, add_rocks, plane
 
@@ -90,30 +87,6 @@ def test_box_outliers_apply_eq10_rule_to_each_cells_own_vertical_fit():
             expect[r, c] = abs(Z[r, c] - coef @ [c, r, 1.0]) > thr
     np.testing.assert_array_equal(out, expect)
     assert out.sum() > 5          # the planted rocks
-
-
-@pytest.mark.kernels
-@given(st.integers(0, 10 ** 6), st.floats(-4.0, -0.5), st.booleans())
-@settings(max_examples=60, deadline=None)
-def test_plane_eigvec_matches_eigh(seed, log_noise, rotate):
-    rng = np.random.default_rng(seed)
-    P = rng.normal(size=(40, 3)) * np.array([1.5, 1.2, 10.0 ** log_noise])
-    if rotate:
-        R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-        P = P @ R.T
-    A = np.cov(P.T)
-    vx, vy, vz, lam, ok = plane_eigvec_sym3(A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2])
-    w, V = np.linalg.eigh(A)
-    assert ok
-    assert abs(abs(np.dot([vx, vy, vz], V[:, 0])) - 1.0) < 1e-12
-    assert lam == pytest.approx(w[0], abs=1e-12 * w[2])
-
-
-@pytest.mark.kernels
-def test_plane_eigvec_flags_a_line_like_the_closed_form():
-    P = np.outer(np.linspace(-1, 1, 10), [1.0, 2.0, 0.5])
-    A = P.T @ P
-    assert not plane_eigvec_sym3(A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2])[4]
 
 
 def test_robust_blocks_cover_every_flagged_cell_without_slivers():

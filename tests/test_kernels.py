@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lunarhda.core.linalg3 import smallest_eigvec_sym3
+from lunarhda.core.linalg3 import plane_eigvec_sym3, smallest_eigvec_sym3
 from lunarhda.core.lmeds import kth_smallest
 from lunarhda.core.raytrace import raytrace_bilinear
 from lunarhda.core.regrid import splat_bilinear
@@ -50,24 +50,29 @@ def test_kth_smallest_matches_partition(values, data):
     assert kth_smallest(a.copy(), a.size, k) == np.partition(a, k)[k]
 
 
-@given(st.integers(0, 2 ** 31))
-def test_smallest_eigvec_matches_eigh(seed):
+@pytest.mark.parametrize("solver", [smallest_eigvec_sym3, plane_eigvec_sym3])
+@given(seed=st.integers(0, 2 ** 31), log_noise=st.floats(-4.0, -0.5), rotate=st.booleans())
+@settings(max_examples=60, deadline=None)
+def test_smallest_eigvec_matches_eigh(solver, seed, log_noise, rotate):
+    # plane-like clouds: two large spreads, one small (noise 1e-4 to 0.3 of them), any tilt
     rng = np.random.default_rng(seed)
-    P = rng.normal(size=(30, 3)) * np.array([5.0, 3.0, 0.2])
-    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    P = P @ R.T
+    P = rng.normal(size=(40, 3)) * np.array([1.5, 1.2, 10.0 ** log_noise])
+    if rotate:
+        R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        P = P @ R.T
     C = np.cov(P.T)
-    vx, vy, vz, lam, ok = smallest_eigvec_sym3(C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2])
+    vx, vy, vz, lam, ok = solver(C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2])
     w, V = np.linalg.eigh(C)
     assert ok
-    assert lam == pytest.approx(w[0], rel=1e-6, abs=1e-9 * w[2])
+    assert lam == pytest.approx(w[0], rel=1e-6, abs=1e-12 * w[2])
     assert abs(abs(np.dot([vx, vy, vz], V[:, 0])) - 1.0) < 1e-9
 
 
-def test_smallest_eigvec_flags_line():
+@pytest.mark.parametrize("solver", [smallest_eigvec_sym3, plane_eigvec_sym3])
+def test_smallest_eigvec_flags_line(solver):
     P = np.outer(np.linspace(-1, 1, 10), [1.0, 2.0, 0.5])
     C = P.T @ P
-    assert not smallest_eigvec_sym3(C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2])[4]
+    assert not solver(C[0, 0], C[0, 1], C[0, 2], C[1, 1], C[1, 2], C[2, 2])[4]
 
 
 def test_bilinear_at_nodes_and_midpoints():

@@ -239,10 +239,7 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
         tau2 = tau * tau
         # the points: the lattice of rows and columns that are multiples of ``stride``,
         # over the block plus a window margin; lattice index of row r is ceil(r / stride)
-        lr0 = (max(0, r0 - hw) + stride - 1) // stride
-        lr1 = (min(rows, r1 + hw) + stride - 1) // stride
-        lc0 = (max(0, c0 - hw) + stride - 1) // stride
-        lc1 = (min(cols, c1 + hw) + stride - 1) // stride
+        lr0, lr1, lc0, lc1 = _lattice_box(r0, r1, c0, c1, hw, rows, cols, stride)
         h = lr1 - lr0
         w = lc1 - lc0
         S = np.zeros((h + 1, w + 1, 11))
@@ -252,10 +249,7 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
         # for every robust cell, from tables of two sums (inlier count, inlier squared
         # residuals) and the known-cell count. Pass 2, on the ``stride`` lattice: the
         # full moment tables, only for the candidates that won some cell (two or three).
-        sr0 = (max(0, r0 - hw) + sel_stride - 1) // sel_stride
-        sr1 = (min(rows, r1 + hw) + sel_stride - 1) // sel_stride
-        sc0 = (max(0, c0 - hw) + sel_stride - 1) // sel_stride
-        sc1 = (min(cols, c1 + hw) + sel_stride - 1) // sel_stride
+        sr0, sr1, sc0, sc1 = _lattice_box(r0, r1, c0, c1, hw, rows, cols, sel_stride)
         hs = sr1 - sr0
         ws = sc1 - sc0
         Kn = np.zeros((hs + 1, ws + 1))
@@ -329,6 +323,13 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
                 z_s[r, c] = zl + zt
                 rough[r, c] = abs(Z[r, c] - zt - zl)
                 n_inliers[r, c] = int(bm[i, j, 0] + 0.5)
+
+
+@njit
+def _lattice_box(r0, r1, c0, c1, hw, rows, cols, stride):
+    """Lattice index ranges (ceil(r / stride)) of a block plus a window margin."""
+    return ((max(0, r0 - hw) + stride - 1) // stride, (min(rows, r1 + hw) + stride - 1) // stride,
+            (max(0, c0 - hw) + stride - 1) // stride, (min(cols, c1 + hw) + stride - 1) // stride)
 
 
 @njit

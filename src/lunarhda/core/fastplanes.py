@@ -279,6 +279,29 @@ def _gather(Z, r, c, hw, stride, px, py, pz):
 
 
 @njit
+def _gather_m(Z, r, c, hw, stride, s, px, py, pz):
+    """``_gather`` with the horizontal offsets in metres."""
+    npts = _gather(Z, r, c, hw, stride, px, py, pz)
+    for m in range(npts):
+        px[m] *= s
+        py[m] *= s
+    return npts
+
+
+@njit
+def _store_plane(r, c, nx, ny, nz, d, zc, n_in, g, normal, z_s, slope, rough, n_inliers):
+    """Write a window's plane ``n . p + d = 0`` (local frame around height ``zc``)."""
+    n_inliers[r, c] = n_in
+    normal[r, c, 0] = nx
+    normal[r, c, 1] = ny
+    normal[r, c, 2] = nz
+    slope[r, c] = math.acos(min(1.0, abs(nx * g[0] + ny * g[1] + nz * g[2])))
+    zl = -d / nz
+    z_s[r, c] = zc + zl
+    rough[r, c] = abs(zl)
+
+
+@njit
 def _median_sq(px, py, pz, npts, work, nx, ny, nz, d):
     for m in range(npts):
         r = nx * px[m] + ny * py[m] + nz * pz[m] + d
@@ -312,10 +335,7 @@ def lmeds_robust(Z: np.ndarray, s: float, hw: int, stride: int, cells_r: np.ndar
         pz = np.empty(K)
         res = np.empty(K)
         work = np.empty(K)
-        npts = _gather(Z, r, c, hw, stride, px, py, pz)
-        for m in range(npts):
-            px[m] *= s
-            py[m] *= s
+        npts = _gather_m(Z, r, c, hw, stride, s, px, py, pz)
         if npts < min_points:
             status[r, c] = TOO_FEW_POINTS
             continue
@@ -351,22 +371,12 @@ def lmeds_robust(Z: np.ndarray, s: float, hw: int, stride: int, cells_r: np.ndar
         nx, ny, nz, d, n_in = refine_plane(px, py, pz, npts, res, work, bnx, bny, bnz, bd, best,
                                            n_trials, scale_form, cutoff, refine_steps)
         if full_refine and stride > 1:
-            npts = _gather(Z, r, c, hw, 1, px, py, pz)
-            for m in range(npts):
-                px[m] *= s
-                py[m] *= s
+            npts = _gather_m(Z, r, c, hw, 1, s, px, py, pz)
             med = _median_sq(px, py, pz, npts, work, nx, ny, nz, d)
             nx, ny, nz, d, n_in = refine_plane(px, py, pz, npts, res, work, nx, ny, nz, d, med,
                                                n_trials, scale_form, cutoff, refine_steps)
         status[r, c] = OK
-        n_inliers[r, c] = n_in
-        normal[r, c, 0] = nx
-        normal[r, c, 1] = ny
-        normal[r, c, 2] = nz
-        slope[r, c] = math.acos(min(1.0, abs(nx * g[0] + ny * g[1] + nz * g[2])))
-        zl = -d / nz
-        z_s[r, c] = zc + zl
-        rough[r, c] = abs(zl)
+        _store_plane(r, c, nx, ny, nz, d, zc, n_in, g, normal, z_s, slope, rough, n_inliers)
 
 
 @njit(parallel=True)
@@ -401,20 +411,10 @@ def concentrate(Z: np.ndarray, s: float, hw: int, stride: int, cells_r: np.ndarr
         n_in = n_inliers[r, c]
         for k in range(2 if full_refine and stride > 1 else 1):
             st = stride if k == 0 else 1
-            npts = _gather(Z, r, c, hw, st, px, py, pz)
+            npts = _gather_m(Z, r, c, hw, st, s, px, py, pz)
             if npts < 4:
                 break
-            for m in range(npts):
-                px[m] *= s
-                py[m] *= s
             med = _median_sq(px, py, pz, npts, work, nx, ny, nz, d)
             nx, ny, nz, d, n_in = refine_plane(px, py, pz, npts, res, work, nx, ny, nz, d, med,
                                                n_trials, scale_form, cutoff, steps)
-        n_inliers[r, c] = n_in
-        normal[r, c, 0] = nx
-        normal[r, c, 1] = ny
-        normal[r, c, 2] = nz
-        slope[r, c] = math.acos(min(1.0, abs(nx * g[0] + ny * g[1] + nz * g[2])))
-        zl = -d / nz
-        z_s[r, c] = zc + zl
-        rough[r, c] = abs(zl)
+        _store_plane(r, c, nx, ny, nz, d, zc, n_in, g, normal, z_s, slope, rough, n_inliers)
