@@ -9,6 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from lunarhda.core import consensus as C
 from lunarhda.core import fastplanes as F
 from lunarhda.planes import PlaneFitConfig, fit_planes, robust_blocks
@@ -142,6 +145,45 @@ def test_consensus_kernel_matches_window_by_window_reference(stride, sel_stride,
     np.testing.assert_array_equal(n_in[done], ref_in[done])
     # cells that were not robust keep their least-squares plane
     np.testing.assert_array_equal(n_out[~robust], normal[~robust])
+
+
+@pytest.mark.kernels
+@given(seed=st.integers(0, 2 ** 31), rows=st.integers(9, 26), cols=st.integers(9, 26),
+       hw=st.integers(1, 4), tile=st.integers(2, 9), stride=st.integers(1, 2),
+       sel=st.integers(1, 2), holes=st.floats(0.0, 0.4))
+@settings(max_examples=25, deadline=None)
+def test_consensus_kernel_matches_reference_on_random_maps(seed, rows, cols, hw, tile, stride,
+                                                           sel, holes):
+    # edge blocks, clipped windows, lattices that miss the window edges, many holes
+    rng = np.random.default_rng(seed)
+    Z = rng.normal(0, 0.05, (rows, cols)) + 0.2 * np.arange(cols) * (rng.random() < 0.5)
+    Z[rng.random(Z.shape) < 0.1] += 0.5
+    Z[rng.random(Z.shape) < holes] = np.nan
+    s, q, sel_stride = 0.1, max(1, hw // 2), stride * sel
+    exclude = np.zeros(Z.shape, bool)
+    normal, z_s = F.box_planes(Z, s, hw, 4, G, exclude, 0.0)[:2]
+    half, z_half = F.box_planes(Z, s, q, 3, G, exclude, 0.0, False)[:2]
+    robust = np.isfinite(normal[:, :, 0]) & (rng.random(Z.shape) < 0.7)
+    blocks = robust_blocks(robust, tile)
+    ref = C.consensus_reference(Z, s, hw, q, tile, stride, sel_stride, robust, blocks, 0, 2.5, 4,
+                                G, half, z_half, normal, z_s)
+    n_out, zs_out = normal.copy(), z_s.copy()
+    slope = np.full(Z.shape, np.nan)
+    rough = np.full(Z.shape, np.nan)
+    n_in = np.zeros(Z.shape, np.int32)
+    C.consensus_planes(Z, s, hw, q, tile, stride, sel_stride, robust, blocks, 0, 2.5, 4, G, half,
+                       z_half, n_out, zs_out, slope, rough, n_in, np.full(len(blocks), np.nan))
+    # the two may differ on whether a nearly collinear inlier set still defines a plane
+    # (eigen-solver round-off): compare where both fitted, and require that to be almost all
+    done = np.isfinite(ref[1]) & np.isfinite(slope)
+    assert (np.isfinite(ref[1]) != np.isfinite(slope)).sum() <= max(1, 0.02 * robust.sum())
+    np.testing.assert_array_equal(n_in[done], ref[3][done])      # the same inliers
+    # 3 x 3 windows with four or five inliers can be nearly degenerate planes: the
+    # moment sums and the centred eigh then differ in the 6th digit
+    # and a near-vertical plane through a line of lattice points has either orientation
+    np.testing.assert_allclose(np.abs(np.sum(n_out[done] * ref[0][done], axis=-1)), 1.0, atol=1e-5)
+    ok = done & (np.abs(ref[0][:, :, 2]) > 1e-3)
+    np.testing.assert_allclose(rough[ok], ref[2][ok], atol=1e-5)
 
 
 def test_consensus_finds_each_face_of_a_slope_break():

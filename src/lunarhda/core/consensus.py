@@ -12,22 +12,25 @@ points and, in practice, their candidate planes; so the work is shared:
    least-squares planes on a 3 x 3 lattice around it, spaced by the half width ``q``.
    Across a slope break each face holds some of them; near-duplicates are dropped.
 2. One inlier threshold per block (``block_threshold``): LMedS over those candidates
-   on the full window of the block's seed cell (the robust cell nearest its centre),
-   and the robust scale of eq. 9 with the cut-off of eq. 10 from the best median.
-3. For every candidate, a summed-area table over the block plus a window margin holds
-   the inliers' moments (count, x, y, z and their products) and their summed squared
-   residual. For every robust cell of the block and every candidate that is O(1): the
-   MSAC score ``sum_inliers r^2 + (n - n_in) tau^2`` (Torr & Zisserman 2000) picks the
-   candidate, and its inliers' moments give the orthogonal least-squares refit, as the
-   single refit after eq. 10 does per window.
+   on a sub-grid of the window of the block's seed cell (the robust cell nearest its
+   centre), and the robust scale of eq. 9 with the cut-off of eq. 10 from the best
+   median.
+3. Pass 1: for every candidate, a summed-area table over the block plus a window
+   margin of its inlier count and summed squared residual, on the ``sel_stride``
+   lattice. For every robust cell and candidate the MSAC score
+   ``sum_inliers r^2 + (n - n_in) tau^2`` (Torr & Zisserman 2000) is then O(1), and
+   picks the cell's candidate. Pass 2: for each candidate that won a cell, the table
+   of its inliers' moments (count, x, y, z and their products) on the finer
+   ``stride`` lattice, from which each of its cells gets the orthogonal least-squares
+   refit in O(1), as the single refit after eq. 10 does per window.
 
-Cost per cell: about ``K (tile + 2 hw)^2 / tile^2`` point operations for ``K``
+Cost per cell: about ``K (tile + 2 hw)^2 / (tile stride)^2`` point operations for ``K``
 candidates, instead of ``(2 hw + 1)^2`` per window per trial.
 
 This departs from per-window LMedS in two ways, on purpose: candidates come from
 least-squares planes of the neighbourhood instead of random triples (eq. 8), and the
-inlier threshold is the block's, not the window's. ``consensus_reference`` in
-``lunarhda.planes`` evaluates the very same candidates and thresholds window by window
+inlier threshold is the block's, not the window's. ``consensus_reference`` (below)
+evaluates the very same candidates and thresholds window by window
 with plain NumPy and is the tests' oracle for this kernel.
 """
 from __future__ import annotations
@@ -41,6 +44,7 @@ from .linalg3 import plane_eigvec_sym3
 from .lmeds import SCALE_THESIS, _MIN_THRESHOLD_M, kth_smallest
 
 MAX_CANDIDATES = 10
+TIE = 1e-9    # scores closer than TIE x tau^2 are equal
 MERGE = 0.5   # candidates closer than MERGE x tau over the block (and margin) are one
 
 
@@ -282,7 +286,9 @@ def consensus_planes(Z: np.ndarray, s: float, hw: int, q: int, tile: int, stride
                     n_in = S2[wr1, wc1, 0] - S2[wr0, wc1, 0] - S2[wr1, wc0, 0] + S2[wr0, wc0, 0]
                     ssr = S2[wr1, wc1, 1] - S2[wr0, wc1, 1] - S2[wr1, wc0, 1] + S2[wr0, wc0, 1]
                     score = ssr + (nkc[r - r0, c - c0] - n_in) * tau2
-                    if score < best[r - r0, c - c0]:
+                    # a later candidate must win by more than table round-off (ties,
+                    # e.g. windows with no inlier at all, go to the first candidate)
+                    if score < best[r - r0, c - c0] - TIE * tau2:
                         best[r - r0, c - c0] = score
                         bk[r - r0, c - c0] = kk
         used = np.zeros(k, np.bool_)
@@ -437,13 +443,14 @@ def consensus_reference(Z, s, hw, q, tile, stride, sel_stride, robust, blocks, s
                     continue
                 rr = np.arange(max(0, r - hw), min(rows, r + hw + 1))
                 cc = np.arange(max(0, c - hw), min(cols, c + hw + 1))
-                scores = []
                 P = _window_points(Z, rr, cc, sel_stride, s, rt, ct, zt)
-                for i in range(k):
-                    res = P @ cand[i, :3] + cand[i, 3]
+                i, best = 0, np.inf
+                for j in range(k):
+                    res = P @ cand[j, :3] + cand[j, 3]
                     inl = res * res <= tau * tau
-                    scores.append(np.sum(res[inl] ** 2) + (P.shape[0] - inl.sum()) * tau * tau)
-                i = int(np.argmin(scores))
+                    score = np.sum(res[inl] ** 2) + (P.shape[0] - inl.sum()) * tau * tau
+                    if score < best - TIE * tau * tau:
+                        i, best = j, score
                 P = _window_points(Z, rr, cc, stride, s, rt, ct, zt)
                 res = P @ cand[i, :3] + cand[i, 3]
                 Q = P[res * res <= tau * tau]
@@ -451,6 +458,10 @@ def consensus_reference(Z, s, hw, q, tile, stride, sel_stride, robust, blocks, s
                     continue
                 cen = Q.mean(axis=0)
                 w, V = np.linalg.eigh((Q - cen).T @ (Q - cen) / Q.shape[0])
+                # no plane through collinear inliers, nor a vertical one: the cell keeps
+                # its least-squares plane, as in the kernel
+                if not (w[1] - w[0] > 1e-10 * max(w[2], 1e-300) and abs(V[2, 0]) > 1e-12):
+                    continue
                 v = V[:, 0] if V[2, 0] >= 0 else -V[:, 0]
                 out_n[r, c] = v
                 slope[r, c] = np.arccos(min(1.0, abs(v @ g)))
