@@ -119,10 +119,12 @@ class PlaneFitConfig:
         cell is an outlier when its deviation from its own window's plane exceeds
         ``cutoff`` times that window's RMS residual (eq. 10's rule).
     fast_iterations : int
-        Rounds of (fit with the outliers left out, find the outliers again).
+        Least-squares rounds at most: ``fast_iterations - 1`` of finding the outliers
+        (with those found so far left out), then the final fit without them.
     fast_planarity_deg : float
         A window whose plane differs from any of its four half-size quadrant planes by
-        more than this holds a slope break and gets LMedS.
+        more than this (or than 4 x the quadrant plane's noise) holds a slope break and
+        gets a robust fit.
     fast_full_refine : bool
         After the subsampled LMedS, run the concentration steps on the whole window
         (``fast_robust="window"`` only).
@@ -370,14 +372,15 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     noise_rad = rms / (s * np.sqrt(m * m * (m * m - 1) / 12.0))
     with np.errstate(invalid="ignore"):
         robust = fitted & (disagree > np.maximum(np.deg2rad(config.fast_planarity_deg), 4.0 * noise_rad))
-    rr, cc = np.nonzero(robust)
     t = config.trials
     stride = max(1, int(math.ceil(math.sqrt(off_r.size / config.fast_max_points))))
     # points used where the fit stayed least-squares: the window's known cells minus outliers
     n_in = np.where(fitted, n_used, 0).astype(np.int32)
+    if config.fast_robust == "window" or config.refine_steps > 1:
+        rr, cc = (a.astype(np.int64) for a in np.nonzero(robust))
     if config.fast_robust == "window":
         sub_min = max(4, min(min_points, ((2 * (hw // stride) + 1) ** 2) // 2))
-        _f.lmeds_robust(Z, s, hw, stride, rr.astype(np.int64), cc.astype(np.int64), t,
+        _f.lmeds_robust(Z, s, hw, stride, rr, cc, t,
                         t * config.max_draws_factor, key, _SCALES[config.scale],
                         float(config.cutoff), sub_min, g, config.refine_steps,
                         config.fast_full_refine, half, z_half, hw2,
@@ -397,7 +400,7 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
         if config.refine_steps > 1:
             # the consensus step is eq. 10 and one refit; further (concentration) steps
             # are per window, from the consensus plane
-            _f.concentrate(Z, s, hw, stride, rr.astype(np.int64), cc.astype(np.int64), t,
+            _f.concentrate(Z, s, hw, stride, rr, cc, t,
                            _SCALES[config.scale], float(config.cutoff), config.refine_steps - 1,
                            config.fast_full_refine, g, normal, z_s, slope, dev, n_in)
     out = SmoothPlanes(normal, z_s, slope, dev, n_pts, n_in, status, hw, s, t)

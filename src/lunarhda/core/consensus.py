@@ -50,22 +50,16 @@ MERGE = 0.5   # candidates closer than MERGE x tau over the block (and margin) a
 
 @njit
 def tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
-                    rt, ct, zt, tau_merge, cand):
+                    rt, ct, zt, cand):
     """Candidate planes of the block ``[r0, r1) x [c0, c1)``, in its local frame.
 
     The local frame has its origin at cell ``(rt, ct)`` and height ``zt``: a point is
     ``((c - ct) s, (r - rt) s, Z - zt)``, a plane is ``n . p + d = 0`` with unit ``n``.
-    Candidates closer than ``tau_merge`` (vertically, at the corners of the block
-    plus margin) to one already kept are dropped. Writes ``cand`` (MAX_CANDIDATES, 4);
-    returns how many.
+    Writes ``cand`` (MAX_CANDIDATES, 4); returns how many.
     """
     rows, cols = Z.shape
     rm = (r0 + r1 - 1) // 2
     cm = (c0 + c1 - 1) // 2
-    er0 = max(0, r0 - hw)
-    er1 = min(rows, r1 + hw) - 1
-    ec0 = max(0, c0 - hw)
-    ec1 = min(cols, c1 + hw) - 1
     k = 0
     for j in range(10):
         if j == 0:
@@ -80,28 +74,42 @@ def tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_hal
             zc = z_half[rr, cc]
         if not (math.isfinite(nx) and math.isfinite(zc)) or nz <= 1e-12:
             continue
-        d = -(nx * (cc - ct) * s + ny * (rr - rt) * s + nz * (zc - zt))
+        cand[k, 0] = nx
+        cand[k, 1] = ny
+        cand[k, 2] = nz
+        cand[k, 3] = -(nx * (cc - ct) * s + ny * (rr - rt) * s + nz * (zc - zt))
+        k += 1
+    return k
+
+
+@njit
+def merge_candidates(cand, k, r0, r1, c0, c1, hw, rows, cols, s, rt, ct, tol):
+    """Drop candidates within ``tol`` (m, vertically, at the corners of the block plus
+    margin) of an earlier one, compacting ``cand`` in place; returns how many remain."""
+    er0 = max(0, r0 - hw)
+    er1 = min(rows, r1 + hw) - 1
+    ec0 = max(0, c0 - hw)
+    ec1 = min(cols, c1 + hw) - 1
+    kept = 0
+    for j in range(k):
         dup = False
-        for i in range(k):
+        for i in range(kept):
             worst = 0.0
             for cr in (er0, er1):
                 for ccn in (ec0, ec1):
                     x = (ccn - ct) * s
                     y = (cr - rt) * s
                     za = -(cand[i, 0] * x + cand[i, 1] * y + cand[i, 3]) / cand[i, 2]
-                    zb = -(nx * x + ny * y + d) / nz
+                    zb = -(cand[j, 0] * x + cand[j, 1] * y + cand[j, 3]) / cand[j, 2]
                     worst = max(worst, abs(za - zb))
-            if worst < tau_merge:
+            if worst < tol:
                 dup = True
                 break
-        if dup:
-            continue
-        cand[k, 0] = nx
-        cand[k, 1] = ny
-        cand[k, 2] = nz
-        cand[k, 3] = d
-        k += 1
-    return k
+        if not dup:
+            for f in range(4):
+                cand[kept, f] = cand[j, f]
+            kept += 1
+    return kept
 
 
 @njit
@@ -183,10 +191,9 @@ def _block_setup(Z, s, robust, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, 
     if rs < 0:
         return 0, math.nan, 0, 0, 0.0
     zt = Z[rs, cs]
-    # a first pass with a zero merge distance gives every candidate; tau from them,
-    # then the near-duplicates (within MERGE x tau) are dropped
+    # tau from every candidate, then the near-duplicates (within MERGE x tau) are dropped
     k = tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
-                        rs, cs, zt, 0.0, cand)
+                        rs, cs, zt, cand)
     if k == 0:
         return 0, math.nan, rs, cs, zt
     # a sub-grid of at most about 700 points for the scale (300 changes the hazard
@@ -196,8 +203,7 @@ def _block_setup(Z, s, robust, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, 
                              n_trials, work)
     if not math.isfinite(tau):
         return 0, math.nan, rs, cs, zt
-    k = tile_candidates(Z, s, r0, r1, c0, c1, hw, q, normal, z_s, normal_half, z_half,
-                        rs, cs, zt, MERGE * tau, cand)
+    k = merge_candidates(cand, k, r0, r1, c0, c1, hw, rows, cols, s, rs, cs, MERGE * tau)
     return k, tau, rs, cs, zt
 
 

@@ -85,7 +85,7 @@ def plane_eigvec_sym3(a00, a01, a02, a11, a12, a22):
     that ratio to ``rho^8``, below 1e-16 for ``rho <= 0.01``, i.e. for any window whose
     RMS residual is under a tenth of its extent. Otherwise (nearly repeated
     eigenvalues, line-like data) Smith's closed form is used. Same return values as
-    ``smallest_eigvec_sym3``, about 3x faster.
+    ``smallest_eigvec_sym3``, about 2x faster on plane fits.
     """
     c00 = a11 * a22 - a12 * a12
     c11 = a00 * a22 - a02 * a02
