@@ -107,7 +107,8 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
             import dask
 
             n = workers if workers is not None else (os.cpu_count() or 1)
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ(),
+                                  **_QUIET_WORKERS}):
                 # no dashboard; the scheduler's small HTTP server (health routes) on a free
                 # port, so that another cluster on this machine (port 8787) is not an issue
                 cluster = LocalCluster(n_workers=positive_int("workers", n, 1), threads_per_worker=1,
@@ -132,6 +133,12 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
         with contextlib.suppress(Exception):
             if cluster is not None:
                 cluster.close(timeout=2)
+
+
+#: Dask's sampling profiler (every 10 ms) and GIL monitor take a few per cent of a core
+#: from each worker whose tasks are long numba kernels; we never read their reports
+_QUIET_WORKERS = {"distributed.worker.profile.enabled": False,
+                  "distributed.admin.system-monitor.gil.enabled": False}
 
 
 def worker_environ() -> dict:

@@ -47,21 +47,24 @@ stopped and computes no tile twice):
    tile order, so the same for any number of workers); with the linear distance form
    its cost needs the map's largest distance first, and one more pass per band sums
    it. Eq. 17's weights follow (``hazards.weights_from_totals``).
-4. **write**, the output rasters dealt to one task per worker, each task reading every
-   tile's parts once for all its rasters: per raster a tiled GeoTIFF written window by
-   window (uncompressed, beside the target), averaged (or, for classes, nearest)
-   overviews, then one copy into a Cloud-Optimised GeoTIFF (GDAL's COG driver) through
-   ``io.atomic_output``. The task holding the integrated cost also keeps each tile's
-   best eligible cells (cost, then row-major order, as ``designate`` breaks ties) and
-   the quick-look sample of the cost.
-5. **sites**: exact greedy non-maximum suppression over the whole region: eligible cells
-   in ascending cost, each kept unless within ``min_separation_m`` of a kept one, until
-   ``sites`` are kept. The tiles' sorted lists are merged lazily (a tile's list is
-   extended from its parts when used up), so the answer is the one the whole map's
-   sorted list would give. Each site's slope, roughness and height come from a small
-   fit around it (the same ``MapFrame`` fit, hence the map's bits); its distances from
-   pass 2. Written as ``sites.geojson`` (footprint polygons in the input CRS),
-   ``sites.csv`` and ``quicklook.png``; ``regionmap.json`` records everything.
+4. **candidates**, per band: the integrated cost of each tile, its best eligible cells
+   (cost, then row-major order, as ``designate`` breaks ties) and its quick-look sample.
+5. **write** and **sites**, at once (one task per raster, heaviest first, and one task
+   for the sites, started first; each raster task reads only the parts it needs):
+
+   - per raster, a tiled GeoTIFF written window by window (uncompressed, beside the
+     target), averaged (or, for classes, nearest) overviews, then one copy into a
+     Cloud-Optimised GeoTIFF (GDAL's COG driver) through ``io.atomic_output``;
+   - sites: exact greedy non-maximum suppression over the whole region: eligible cells
+     in ascending cost, each kept unless within ``min_separation_m`` of a kept one,
+     until ``sites`` are kept. The tiles' sorted lists are merged lazily (a tile's list
+     is extended from its parts when used up), so the answer is the one the whole map's
+     sorted list would give. Each site's slope, roughness and height come from a small
+     fit around it (the same ``MapFrame`` fit, hence the map's bits); its distances from
+     pass 2. Written as ``sites.geojson`` (footprint polygons in the input CRS),
+     ``sites.csv`` and ``quicklook.png``.
+
+   ``regionmap.json`` records everything at the end.
 
 P(safe): ``map_region(..., site_probability=f)`` fills the ``p_safe`` column with
 ``f(site, patch)`` (``SiteProbability``), ``patch`` a ``Dem`` of the DTM around the site.
@@ -133,7 +136,7 @@ _COMPRESS = ("auto", "zstd", "deflate", "lzw", "none")
 _CLASS_NODATA = 255
 # share of the run each pass takes (16 384^2, 2 workers; for the overall ETA only)
 _PHASE_WEIGHTS = {"scan": 0.03, "planes": 0.62, "distance": 0.07, "reduce": 0.01,
-                  "write": 0.25, "sites": 0.02}
+                  "candidates": 0.02, "write": 0.23, "sites": 0.02}
 _PART_VERSION = 1
 
 
@@ -632,12 +635,12 @@ def _distance_task(ctx: _Context, i: int, up_r, down_r, up_s, down_s) -> dict:
     return {k: v.tolist() for k, v in sums.items()}
 
 
-def _distances(ctx: _Context, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (m) to the nearest rock and slant on tile (i, j), from pass 2's part."""
+def _distances(ctx: _Context, i: int, j: int, which: str = "rs") -> tuple:
+    """Distances (m) to the nearest rock (``"r"``) and / or slant (``"s"``) on tile
+    (i, j), from pass 2's part, in the order of ``which``."""
     s = ctx.grid.cell_size_m
     with np.load(_part(ctx, "distance", i)) as p:
-        return (np.sqrt(p[f"dr_{j}"].astype(np.float64)) * s,
-                np.sqrt(p[f"ds_{j}"].astype(np.float64)) * s)
+        return tuple(np.sqrt(p[f"d{k}_{j}"].astype(np.float64)) * s for k in which)
 
 
 def _linear_sums_task(ctx: _Context, i: int, dmax_r: float, dmax_s: float) -> dict:
@@ -684,16 +687,22 @@ def _tile_maps(ctx: _Context, gl: _Globals, i: int, j: int, names) -> dict:
             out[n] = v
     if "eligible" in names:
         out["eligible"] = ((p["classes"] & _ELIGIBLE) > 0).astype(np.uint8)
-    dist_names = ("distance_rock_m", "distance_slant_m", "cost_dtnr", "cost_dtns", "cost_integrated")
-    if any(n in dist_names for n in names):
-        d_r, d_s = _distances(ctx, i, j)
-        out.update({k: v for k, v in (("distance_rock_m", d_r), ("distance_slant_m", d_s))
-                    if k in names})
-        costs = {"dtnr": distance_cost(d_r, cfg.distance_form, cfg.d0_m, d_max_m=gl.d_max_r),
-                 "dtns": distance_cost(d_s, cfg.distance_form, cfg.d0_m, d_max_m=gl.d_max_s)}
-        for n in ("dtnr", "dtns"):
-            if f"cost_{n}" in names:
-                out[f"cost_{n}"] = costs[n]
+    # each task reads and converts only the distances its rasters need
+    which = "".join(k for k, ns in (("r", ("distance_rock_m", "cost_dtnr")),
+                                    ("s", ("distance_slant_m", "cost_dtns")))
+                    if "cost_integrated" in names or any(n in names for n in ns))
+    if which:
+        d = dict(zip(which, _distances(ctx, i, j, which)))
+        costs = {}
+        for k, dname, cname, d_max in (("r", "distance_rock_m", "dtnr", gl.d_max_r),
+                                       ("s", "distance_slant_m", "dtns", gl.d_max_s)):
+            if k not in d:
+                continue
+            if dname in names:
+                out[dname] = d[k]
+            costs[cname] = distance_cost(d[k], cfg.distance_form, cfg.d0_m, d_max_m=d_max)
+            if f"cost_{cname}" in names:
+                out[f"cost_{cname}"] = costs[cname]
         if "cost_integrated" in names:
             costs["terrain"] = p["cost_terrain"]
             strat = get_strategy(cfg.strategy)
@@ -711,8 +720,7 @@ def _overview_factors(rows: int, cols: int) -> list[int]:
 
 
 def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
-    """Write some output rasters as COGs from one pass over the tiles (and, with the
-    integrated cost, the site candidates and its quick-look sample).
+    """Write output rasters as COGs from one pass over the tiles.
 
     Each raster: a tiled, uncompressed GeoTIFF beside the target, written window by
     window, with overviews, copied into a COG through ``atomic_output``.
@@ -725,7 +733,6 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
     g = ctx.grid
     stats = {}
     dst = {}
-    cands = {} if "cost_integrated" in names else None
     with _env(ctx):
         try:
             for name in names:
@@ -747,11 +754,6 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
                         stats[name]["max"] = max(stats[name]["max"], float(np.nanmax(v)))
                     dst[name].write(g.to_raster(np.asarray(v, dtype=dst[name].dtypes[0])), 1,
                                     window=g.window(r0, r1, c0, c1))
-                if cands is not None:
-                    v = vals["cost_integrated"]
-                    cands[(i, j)] = _tile_candidates(ctx, i, j, v, 0)
-                    cands[("preview", i, j)] = v[np.ix_(_preview_index(r0, r1, ctx.preview_step) - r0,
-                                                        _preview_index(c0, c1, ctx.preview_step) - c0)]
             for name in names:
                 kind, desc, unit, resampling = OUTPUTS[name]
                 d = dst[name]
@@ -767,8 +769,6 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
         finally:
             for d in dst.values():
                 d.close()
-        if cands is not None:
-            _save_candidates(ctx, cands)
         for name in names:
             comp = ctx.config.compress
             if comp == "auto":
@@ -784,18 +784,12 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
             for n, st in stats.items()}
 
 
-def _write_groups(names: list[str], n_groups: int) -> list[tuple]:
-    """Rasters dealt to ``n_groups`` tasks, heaviest first to the lightest task (a float
-    raster costs about four class rasters; the integrated cost also ranks candidates)."""
+def _write_order(names: list[str]) -> list[str]:
+    """Rasters heaviest first (a float raster costs about four class rasters; the
+    integrated cost reads every part), so that the last task to start is a light one."""
     cost = {n: (1.0 if OUTPUTS[n][0] == "float" else 0.25) + (0.5 if n == "cost_integrated" else 0.0)
             for n in names}
-    groups = [[] for _ in range(max(1, min(n_groups, len(names))))]
-    load = [0.0] * len(groups)
-    for n in sorted(names, key=lambda n: -cost[n]):
-        k = load.index(min(load))
-        groups[k].append(n)
-        load[k] += cost[n]
-    return [tuple(gr) for gr in groups]
+    return sorted(names, key=lambda n: (-cost[n], list(OUTPUTS).index(n)))
 
 
 # --------------------------------------------------------------------------- pass 5: sites
@@ -821,16 +815,22 @@ def _tile_candidates(ctx: _Context, i: int, j: int, integrated: np.ndarray, star
     return cost[order], idx[order], int(ok.sum())
 
 
-def _save_candidates(ctx: _Context, cands: dict):
+def _candidates_task(ctx: _Context, gl: _Globals, i: int) -> dict:
+    """Band i's site candidates (each tile's best eligible cells) and its quick-look
+    sample of the integrated cost."""
+    g = ctx.grid
     arrays = {}
-    for key, v in cands.items():
-        if key[0] == "preview":
-            arrays[f"preview_{key[1]}_{key[2]}"] = v
-        else:
-            arrays[f"cost_{key[0]}_{key[1]}"] = v[0]
-            arrays[f"idx_{key[0]}_{key[1]}"] = v[1]
-            arrays[f"n_{key[0]}_{key[1]}"] = np.array(v[2])
-    _save(os.path.join(ctx.parts, "candidates.npz"), **arrays)
+    n = 0
+    for j in range(g.n_tile_cols):
+        r0, r1, c0, c1 = g.bounds(i, j)
+        v = _tile_maps(ctx, gl, i, j, ("cost_integrated",))["cost_integrated"]
+        cost, idx, n_ok = _tile_candidates(ctx, i, j, v, 0)
+        arrays[f"cost_{j}"], arrays[f"idx_{j}"], arrays[f"n_{j}"] = cost, idx, np.array(n_ok)
+        arrays[f"preview_{j}"] = v[np.ix_(_preview_index(r0, r1, ctx.preview_step) - r0,
+                                          _preview_index(c0, c1, ctx.preview_step) - c0)]
+        n += n_ok
+    _save(_part(ctx, "candidates", i), **arrays)
+    return {"n_eligible": n}
 
 
 def _candidate_stream(ctx: _Context, gl: _Globals, i: int, j: int, cost, idx, n_total):
@@ -850,12 +850,13 @@ def _rank_sites(ctx: _Context, gl: _Globals) -> list[tuple[float, int]]:
     """Greedy non-maximum suppression over the region (module docstring, pass 5)."""
     g = ctx.grid
     streams = []
-    with np.load(os.path.join(ctx.parts, "candidates.npz")) as p:
-        for i, j in g.tiles():
-            n = int(p[f"n_{i}_{j}"])
-            if n:
-                streams.append(_candidate_stream(ctx, gl, i, j, p[f"cost_{i}_{j}"],
-                                                 p[f"idx_{i}_{j}"], n))
+    for i in range(g.n_tile_rows):
+        with np.load(_part(ctx, "candidates", i)) as p:
+            for j in range(g.n_tile_cols):
+                n = int(p[f"n_{j}"])
+                if n:
+                    streams.append(_candidate_stream(ctx, gl, i, j, p[f"cost_{j}"],
+                                                     p[f"idx_{j}"], n))
     sep2 = (ctx.config.separation_m / g.cell_size_m) ** 2
     kept: list[tuple[float, int]] = []
     kr = np.empty(0)
@@ -953,14 +954,15 @@ def _quicklook(ctx: _Context, sites: list[Site], out_dir: str, title: str):
     pc = _preview_index(0, g.cols, ctx.preview_step)
     z = np.full((pr.size, pc.size), np.nan)
     cost = np.full_like(z, np.nan)
-    with np.load(os.path.join(ctx.parts, "candidates.npz")) as cand:
-        for i, j in g.tiles():
-            r0, r1, c0, c1 = g.bounds(i, j)
-            rs = np.searchsorted(pr, [r0, r1])
-            cs = np.searchsorted(pc, [c0, c1])
-            with np.load(_part(ctx, "scan", i, j)) as p:
-                z[rs[0]:rs[1], cs[0]:cs[1]] = p["preview"]
-            cost[rs[0]:rs[1], cs[0]:cs[1]] = cand[f"preview_{i}_{j}"]
+    for i in range(g.n_tile_rows):
+        with np.load(_part(ctx, "candidates", i)) as cand:
+            for j in range(g.n_tile_cols):
+                r0, r1, c0, c1 = g.bounds(i, j)
+                rs = np.searchsorted(pr, [r0, r1])
+                cs = np.searchsorted(pc, [c0, c1])
+                with np.load(_part(ctx, "scan", i, j)) as p:
+                    z[rs[0]:rs[1], cs[0]:cs[1]] = p["preview"]
+                cost[rs[0]:rs[1], cs[0]:cs[1]] = cand[f"preview_{j}"]
     a, _, c, _, e, f = g.transform
     xs = (c, c + a * g.cols)
     ys = (f, f + e * g.rows)
@@ -969,6 +971,19 @@ def _quicklook(ctx: _Context, sites: list[Site], out_dir: str, title: str):
                       (min(xs), max(xs), min(ys), max(ys)),
                       [(si.rank, si.x, si.y) for si in sites],
                       spacing_m=g.cell_size_m * ctx.preview_step, title=title)
+
+
+def _sites_task(ctx: _Context, gl: _Globals, site_probability, name: str) -> dict:
+    """Pass 5 as one task (it runs beside the raster writes): rank, describe, write
+    ``sites.geojson``, ``sites.csv`` and ``quicklook.png``."""
+    t0 = time.perf_counter()
+    with _env(ctx):
+        ranked = _rank_sites(ctx, gl)
+    sites = _describe_sites(ctx, ranked, site_probability)
+    _write_sites(ctx, sites, ctx.out_dir)
+    head = (f"{len(sites)} sites, best cost {sites[0].cost:.3f}" if sites else "NO SAFE SITE")
+    _quicklook(ctx, sites, ctx.out_dir, f"{name}: {head}")
+    return {"sites": sites, "task_s": time.perf_counter() - t0}
 
 
 # --------------------------------------------------------------------------- execution
@@ -1052,6 +1067,24 @@ class _Runner:
             for fut in as_completed(futs):
                 for it, res in zip(futs[fut], fut.result()):
                     on_done(it, res)
+        finally:
+            for fut in futs:
+                fut.cancel()
+
+    def run_jobs(self, jobs, on_done):
+        """Different tasks at once: ``jobs`` = [(key, fn, args)], in priority order (the
+        first starts first); ``on_done(key, result)`` as each finishes."""
+        if not self.dask:
+            for key, fn, args in jobs:
+                on_done(key, fn(*args))
+            return
+        from dask.distributed import as_completed
+
+        futs = {self.client.submit(fn, *args, pure=False, retries=2, priority=len(jobs) - k): key
+                for k, (key, fn, args) in enumerate(jobs)}
+        try:
+            for fut in as_completed(futs):
+                on_done(futs[fut], fut.result())
         finally:
             for fut in futs:
                 fut.cancel()
@@ -1422,36 +1455,41 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     gl = _Globals(weights, d_max_r, d_max_s)
     timings["reduce"] = time.perf_counter() - t0
 
-    # pass 4: write the rasters, in one group per worker (each group reads the parts once)
+    # pass 4a: site candidates and the cost's quick-look sample, per band
     t0 = time.perf_counter()
-    names = ["cost_integrated"] + [n for n in OUTPUTS if n != "cost_integrated"]
-    todo = [n for n in names if not os.path.exists(os.path.join(out_dir, f"{n}.tif"))
-            or (n == "cost_integrated" and not os.path.exists(os.path.join(parts, "candidates.npz")))]
-    bar.add("write", len(names), len(names) - len(todo))
     gl_f = runner.scatter(gl)
-    stats = {}
+    todo = [i for i in bands if not os.path.exists(_part(ctx, "candidates", i))]
+    bar.add("candidates", len(bands), len(bands) - len(todo))
+    runner.run(_candidates_task, ctx_f, [(gl_f, i) for i in todo],
+               lambda it, r: bar.step("candidates", "bands"))
+    timings["candidates"] = time.perf_counter() - t0
 
-    def wrote(item, res):
-        stats.update(res)
-        for _ in res:
+    # passes 4b and 5 at once: one task per raster, heaviest first, and the sites
+    # (ranking, descriptions, quick-look) as soon as a worker is free
+    t0 = time.perf_counter()
+    todo = [n for n in _write_order(list(OUTPUTS))
+            if not os.path.exists(os.path.join(out_dir, f"{n}.tif"))]
+    bar.add("write", len(OUTPUTS), len(OUTPUTS) - len(todo))
+    bar.add("sites", 1, 0)
+    stats = {}
+    got = {}
+
+    def done(key, res):
+        if key == "sites":
+            got.update(res)
+            bar.step("sites", "step")
+        else:
+            stats.update(res)
             bar.step("write", "rasters")
 
-    runner.run(_write_task, ctx_f, [(gl_f, grp) for grp in _write_groups(todo, runner.n_workers)],
-               wrote)
-    timings["write"] = time.perf_counter() - t0
-
-    # pass 5: sites
-    t0 = time.perf_counter()
-    bar.add("sites", 1, 0)
-    with _env(ctx):
-        ranked = _rank_sites(ctx, gl)
-        sites = _describe_sites(ctx, ranked, site_probability)
+    jobs = [("sites", _sites_task, (ctx_f, gl_f, site_probability,
+                                    os.path.basename(os.fspath(path))))]
+    jobs += [(n, _write_task, (ctx_f, gl_f, (n,))) for n in todo]
+    runner.run_jobs(jobs, done)
+    sites = got["sites"]
     status = "ok" if sites else "no_safe_site"
-    _write_sites(ctx, sites, out_dir)
-    head = (f"{len(sites)} sites, best cost {sites[0].cost:.3f}" if sites else "NO SAFE SITE")
-    _quicklook(ctx, sites, out_dir, f"{os.path.basename(os.fspath(path))}: {head}")
-    bar.step("sites", "step")
-    timings["sites"] = time.perf_counter() - t0
+    timings["write"] = time.perf_counter() - t0
+    timings["sites"] = got["task_s"]
 
     files = tuple([f"{n}.tif" for n in OUTPUTS] + ["sites.geojson", "sites.csv", "quicklook.png",
                                                     "regionmap.json"])
@@ -1466,7 +1504,7 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
         "z_ref_m": ctx.z_ref_m, "n_known_cells": n_known, "counts": counts,
         "weights": weights, "map_cost": totals, "d_max_m": {"rock": d_max_r, "slant": d_max_s},
         "sites": [nan_to_none(s.to_record()) for s in sites],
-        "raster_stats": stats, "files": list(files),
+        "raster_stats": {n: stats[n] for n in OUTPUTS if n in stats}, "files": list(files),
         "tiles_computed": computed, "tiles_reused": len(tiles) - computed,
         # the planes tasks' own times (whoever computed them): throughput without
         # start-up, and the cells fitted with the margins against the map's
