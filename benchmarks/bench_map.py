@@ -8,7 +8,9 @@ Run: ``python benchmarks/bench_map.py`` (about 20 min on 2 cores, 20 GB of disk 
   (start-up, cluster, every pass, COG writes, sites) and the peak memory of its whole
   process tree (client and scheduler, nannies, workers), sampled with psutil every
   0.2 s. Targets: < 5 min, < 3 GB;
-* 2 workers against 1 on the same DTM (4096^2; ``--quick``: 2048^2), target >= 1.7x;
+* 2 workers against 1 on the same DTM (4096^2 and 8192^2; ``--quick``: 2048^2), target
+  >= 1.7x; interleaved runs, best of two each, and the seconds outside the passes
+  (start-up and shutdown, the same at any size);
 * cost per cell against the in-memory pipeline at 2048^2 (``run_hda`` on ``read_dem``,
   one numba thread, as one worker has): the planes tasks' own time per map cell (the
   steady state: fits with their margins, classes, costs, eligibility, parts written),
@@ -149,7 +151,7 @@ def main():
     ap.add_argument("--tmp", default="/tmp", help="where the synthetic DTMs and outputs go")
     a = ap.parse_args()
     big = 2048 if a.quick else 16384
-    scale_n = 2048 if a.quick else 4096
+    scale_ns = (2048,) if a.quick else (4096, 8192)
     tmp = a.tmp
     print(f"lunarhda region-map benchmark ({'quick' if a.quick else 'full'}): "
           f"{os.cpu_count()} CPUs, {psutil.virtual_memory().total / 1e9:.0f} GB RAM "
@@ -180,17 +182,31 @@ def main():
                  "11 write_geotiff", f"{r_e2e:.2f}x", "", None))
     shutil.rmtree(os.path.join(tmp, "lunarhda_bench_mem"), ignore_errors=True)
 
-    # 2 workers against 1 on the same DTM
-    ds = _dtm(tmp, scale_n)
-    # 16 tiles either way (4096^2 at the default 1024, 2048^2 at 512)
-    tile = ("--tile", "512") if scale_n == 2048 else ()
-    w1 = run_map(ds, os.path.join(tmp, f"lunarhda_bench_{scale_n}_w1"), 1, tile)
-    w2 = run_map(ds, os.path.join(tmp, f"lunarhda_bench_{scale_n}_w2"), 2, tile)
-    ratio = w1["wall_s"] / w2["wall_s"]
-    print(f"{scale_n}^2: 1 worker {w1['wall_s']:.1f} s (CPU {w1['cpu_s']:.0f} s), 2 workers "
-          f"{w2['wall_s']:.1f} s (CPU {w2['cpu_s']:.0f} s, {w2['cpu_s'] / w2['wall_s']:.2f} cores "
-          f"busy on average) ({ratio:.2f}x); passes with 2: {w2['passes']}", flush=True)
-    rows.append((f"2 workers vs 1, {scale_n}^2 end to end", f"{ratio:.2f}x", ">= 1.7x", ratio >= 1.7))
+    # 2 workers against 1 on the same DTM, interleaved (1, 2, 1, 2: the machine's speed
+    # drifts), best of two each; start-up and shutdown (interpreter, imports, cluster,
+    # input checks, removing the parts) are the same few seconds at any size, so the
+    # ratio is also given on a map where they weigh little
+    for n in scale_ns:
+        ds = _dtm(tmp, n)
+        # 16 tiles at least (4096^2 at the default 1024, 2048^2 at 512)
+        tile = ("--tile", "512") if n == 2048 else ()
+        runs = {1: [], 2: []}
+        for w in (1, 2, 1, 2):
+            runs[w].append(run_map(ds, os.path.join(tmp, f"lunarhda_bench_{n}_w{w}"), w, tile))
+        w1, w2 = (min(runs[w], key=lambda r: r["wall_s"]) for w in (1, 2))
+        ratio = w1["wall_s"] / w2["wall_s"]
+        fixed = {w: r["wall_s"] - sum(r["passes"].values()) + r["passes"].get("sites", 0.0)
+                 for w, r in ((1, w1), (2, w2))}
+        walls = {w: ", ".join("%.1f" % r["wall_s"] for r in runs[w]) for w in runs}
+        print(f"{n}^2: 1 worker {w1['wall_s']:.1f} s (CPU {w1['cpu_s']:.0f} s; runs "
+              f"{walls[1]}), 2 workers {w2['wall_s']:.1f} s "
+              f"(CPU {w2['cpu_s']:.0f} s, {w2['cpu_s'] / w2['wall_s']:.2f} cores busy on average; runs "
+              f"{walls[2]}) ({ratio:.2f}x); outside the "
+              f"passes (start-up, shutdown) {fixed[1]:.1f} / {fixed[2]:.1f} s; passes with 1: "
+              f"{w1['passes']}, with 2: {w2['passes']}", flush=True)
+        rows.append((f"2 workers vs 1, {n}^2 end to end (best of 2 each, interleaved)",
+                     f"{ratio:.2f}x ({w1['wall_s']:.1f} / {w2['wall_s']:.1f} s; start-up and "
+                     f"shutdown {fixed[1]:.1f} / {fixed[2]:.1f} s)", ">= 1.7x", ratio >= 1.7))
 
     # the big one, and the growth from 2048^2
     small = run_map(d2, os.path.join(tmp, "lunarhda_bench_2048_w2"), 2)

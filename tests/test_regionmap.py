@@ -426,6 +426,39 @@ def test_site_probability_hook_fills_p_safe(dtm, tmp_path):
                    progress=False, site_probability=Bad())
 
 
+def test_an_unpicklable_site_probability_is_refused_before_dask_starts(dtm, tmp_path):
+    import threading
+
+    class Locked(_HalfSafe):
+        def __init__(self):
+            super().__init__()
+            self.lock = threading.Lock()
+
+    with pytest.raises(TypeError, match="must be picklable; this Locked is not"):
+        map_region(dtm, tmp_path / "out", RegionMapConfig(tile=64, sites=1), workers=1,
+                   progress=False, site_probability=Locked())
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_local_cluster_that_fails_to_start_leaves_nothing(dtm, tmp_path, monkeypatch):
+    # the LocalCluster starts in a thread while this process scans the tiles (and writes
+    # their parts): if it never comes up, the error is raised and the new run's parts go
+    import contextlib
+
+    import lunarhda.cluster as cluster
+
+    @contextlib.contextmanager
+    def broken(**kwargs):
+        time.sleep(0.5)
+        raise OSError("no port left")
+        yield
+
+    monkeypatch.setattr(cluster, "dask_client", broken)
+    with pytest.raises(OSError, match="no port left"):
+        map_region(dtm, tmp_path / "out", RegionMapConfig(tile=32), workers=2, progress=False)
+    assert not (tmp_path / "out").exists()
+
+
 def test_real_lola_tile_on_the_command_line(tmp_path, capsys):
     # 1600 m/px: a 5 km footprint (5 x 5 cells, 8 km), 5 deg over it, 50 m roughness
     from lunarhda.cli import main

@@ -74,6 +74,34 @@ def test_sigint_during_montecarlo_cluster_start_up(tmp_path):
     assert not out.exists()
 
 
+def test_sigint_while_the_map_cluster_starts(tmp_path):
+    # `lunarhda map` scans in this process while its LocalCluster starts in a thread:
+    # Ctrl-C then kills the worker processes being started and exits at once
+    import psutil
+
+    from lunarhda.synthdtm import SyntheticDtmConfig, write_synthetic_dtm
+
+    dtm = tmp_path / "dtm.tif"
+    write_synthetic_dtm(str(dtm), SyntheticDtmConfig(shape=(256, 256), seed=1))
+    out = tmp_path / "map"
+    proc = subprocess.Popen([EXE, "map", str(dtm), "--out", str(out), "--workers", "2", "--tile", "64"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_line(proc, "lunarhda map scan")
+    t0 = time.monotonic()
+    kids = []
+    while not kids and time.monotonic() - t0 < 10.0:     # the first worker is being spawned
+        kids = psutil.Process(proc.pid).children(recursive=True)
+        time.sleep(0.05)
+    assert kids
+    dt = _interrupt(proc)
+    rest = proc.stderr.read()
+    assert proc.returncode == 130 and dt < 2.0, (proc.returncode, dt)
+    assert rest.strip().splitlines()[-1].startswith("lunarhda: interrupted"), rest
+    assert "Traceback" not in rest
+    _, alive = psutil.wait_procs(kids, timeout=2.0)
+    assert alive == []
+
+
 def _dense_cloud(rng):
     # a jittered 0.18 m lattice over 10 m: no gaps, and dense enough that the detection
     # limit (issue 14) has nothing to warn of, so that stderr stays empty

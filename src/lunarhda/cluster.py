@@ -21,7 +21,8 @@ from urllib.parse import urlparse
 from ._validate import positive, positive_int
 from .io.errors import InputError, require
 
-__all__ = ["probe_scheduler", "dask_client", "quiet_dask", "worker_environ"]
+__all__ = ["probe_scheduler", "dask_client", "quiet_dask", "worker_environ", "child_processes",
+           "kill_processes"]
 
 _HANDSHAKE_MAX = 1 << 20  # a Dask handshake is a few hundred bytes of msgpack
 
@@ -90,7 +91,7 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
 
     cluster = None
     client = None
-    before = _children()
+    before = child_processes()
     # processes killed on Ctrl-C leave semaphores that multiprocessing's resource tracker
     # (a child that inherits these options) would report on our stderr at exit
     warn = "ignore::UserWarning:multiprocessing.resource_tracker"
@@ -120,7 +121,7 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
         # Ctrl-C must stop us within a second: no graceful shutdown, kill the processes
         # this cluster started (and only those) and let the interrupt go on
         quiet_dask()
-        _kill_children(_children() - before)
+        kill_processes(child_processes() - before)
         client = cluster = None
         raise
     except BaseException:
@@ -156,7 +157,7 @@ def worker_environ() -> dict:
     return env
 
 
-def _children() -> set[int]:
+def child_processes() -> set[int]:
     """Our Dask worker processes (spawned); not multiprocessing's resource tracker."""
     import psutil
 
@@ -171,7 +172,8 @@ def _children() -> set[int]:
     return out
 
 
-def _kill_children(pids: set[int]):
+def kill_processes(pids: set[int]):
+    """Kill these processes (``child_processes`` of a cluster start) and wait up to 1 s."""
     import psutil
 
     procs = []

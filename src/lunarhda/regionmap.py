@@ -47,14 +47,14 @@ stopped and computes no tile twice):
    tile order, so the same for any number of workers); with the linear distance form
    its cost needs the map's largest distance first, and one more pass per band sums
    it. Eq. 17's weights follow (``hazards.weights_from_totals``).
-4. **candidates**, per band: the integrated cost of each tile, its best eligible cells
-   (cost, then row-major order, as ``designate`` breaks ties) and its quick-look sample.
-5. **write** and **sites**, at once (one task per raster, heaviest first, and one task
-   for the sites, started first; each raster task reads only the parts it needs):
+4. **write** and 5. **sites**, at once: one task per raster, heaviest first (each reads
+   only the parts it needs), and the sites task as soon as the integrated cost's is done:
 
    - per raster, a tiled GeoTIFF written window by window (uncompressed, beside the
      target), averaged (or, for classes, nearest) overviews, then one copy into a
-     Cloud-Optimised GeoTIFF (GDAL's COG driver) through ``io.atomic_output``;
+     Cloud-Optimised GeoTIFF (GDAL's COG driver) through ``io.atomic_output``; the
+     integrated cost's task also keeps each tile's best eligible cells (cost, then
+     row-major order, as ``designate`` breaks ties) and the quick-look sample;
    - sites: exact greedy non-maximum suppression over the whole region: eligible cells
      in ascending cost, each kept unless within ``min_separation_m`` of a kept one,
      until ``sites`` are kept. The tiles' sorted lists are merged lazily (a tile's list
@@ -68,7 +68,9 @@ stopped and computes no tile twice):
 
 P(safe): ``map_region(..., site_probability=f)`` fills the ``p_safe`` column with
 ``f(site, patch)`` (``SiteProbability``), ``patch`` a ``Dem`` of the DTM around the site.
-Without it the column is empty.
+Without it the column is empty. On Dask, ``f`` runs in the sites task on a worker: it
+must be picklable (checked before anything is written), and what it records on itself
+stays in the worker's copy.
 
 Execution: ``workers=0`` runs the tasks one after the other in this process (one thread:
 for small maps, debugging and tests); otherwise a Dask ``LocalCluster`` (one
@@ -80,12 +82,14 @@ script that calls ``map_region`` must do so under ``if __name__ == "__main__":``
 """
 from __future__ import annotations
 
+import contextlib
 import heapq
 import json
 import math
 import os
 import shutil
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable, Protocol
@@ -136,8 +140,9 @@ _COMPRESS = ("auto", "zstd", "deflate", "lzw", "none")
 _CLASS_NODATA = 255
 # share of the run each pass takes (16 384^2, 2 workers; for the overall ETA only)
 _PHASE_WEIGHTS = {"scan": 0.03, "planes": 0.62, "distance": 0.07, "reduce": 0.01,
-                  "candidates": 0.02, "write": 0.23, "sites": 0.02}
+                  "write": 0.25, "sites": 0.02}
 _PART_VERSION = 1
+_TRASH = ".parts-removed"
 
 
 def _default_hda() -> HdaConfig:
@@ -720,7 +725,8 @@ def _overview_factors(rows: int, cols: int) -> list[int]:
 
 
 def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
-    """Write output rasters as COGs from one pass over the tiles.
+    """Write output rasters as COGs from one pass over the tiles (and, with the
+    integrated cost, the site candidates and its quick-look sample).
 
     Each raster: a tiled, uncompressed GeoTIFF beside the target, written window by
     window, with overviews, copied into a COG through ``atomic_output``.
@@ -733,6 +739,7 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
     g = ctx.grid
     stats = {}
     dst = {}
+    cands = {} if "cost_integrated" in names else None
     with _env(ctx):
         try:
             for name in names:
@@ -754,6 +761,11 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
                         stats[name]["max"] = max(stats[name]["max"], float(np.nanmax(v)))
                     dst[name].write(g.to_raster(np.asarray(v, dtype=dst[name].dtypes[0])), 1,
                                     window=g.window(r0, r1, c0, c1))
+                if cands is not None:
+                    v = vals["cost_integrated"]
+                    cands[(i, j)] = _tile_candidates(ctx, i, j, v, 0)
+                    cands[("preview", i, j)] = v[np.ix_(_preview_index(r0, r1, ctx.preview_step) - r0,
+                                                        _preview_index(c0, c1, ctx.preview_step) - c0)]
             for name in names:
                 kind, desc, unit, resampling = OUTPUTS[name]
                 d = dst[name]
@@ -769,6 +781,8 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
         finally:
             for d in dst.values():
                 d.close()
+        if cands is not None:
+            _save_candidates(ctx, cands)
         for name in names:
             comp = ctx.config.compress
             if comp == "auto":
@@ -815,22 +829,16 @@ def _tile_candidates(ctx: _Context, i: int, j: int, integrated: np.ndarray, star
     return cost[order], idx[order], int(ok.sum())
 
 
-def _candidates_task(ctx: _Context, gl: _Globals, i: int) -> dict:
-    """Band i's site candidates (each tile's best eligible cells) and its quick-look
-    sample of the integrated cost."""
-    g = ctx.grid
+def _save_candidates(ctx: _Context, cands: dict):
     arrays = {}
-    n = 0
-    for j in range(g.n_tile_cols):
-        r0, r1, c0, c1 = g.bounds(i, j)
-        v = _tile_maps(ctx, gl, i, j, ("cost_integrated",))["cost_integrated"]
-        cost, idx, n_ok = _tile_candidates(ctx, i, j, v, 0)
-        arrays[f"cost_{j}"], arrays[f"idx_{j}"], arrays[f"n_{j}"] = cost, idx, np.array(n_ok)
-        arrays[f"preview_{j}"] = v[np.ix_(_preview_index(r0, r1, ctx.preview_step) - r0,
-                                          _preview_index(c0, c1, ctx.preview_step) - c0)]
-        n += n_ok
-    _save(_part(ctx, "candidates", i), **arrays)
-    return {"n_eligible": n}
+    for key, v in cands.items():
+        if key[0] == "preview":
+            arrays[f"preview_{key[1]}_{key[2]}"] = v
+        else:
+            arrays[f"cost_{key[0]}_{key[1]}"] = v[0]
+            arrays[f"idx_{key[0]}_{key[1]}"] = v[1]
+            arrays[f"n_{key[0]}_{key[1]}"] = np.array(v[2])
+    _save(os.path.join(ctx.parts, "candidates.npz"), **arrays)
 
 
 def _candidate_stream(ctx: _Context, gl: _Globals, i: int, j: int, cost, idx, n_total):
@@ -850,13 +858,12 @@ def _rank_sites(ctx: _Context, gl: _Globals) -> list[tuple[float, int]]:
     """Greedy non-maximum suppression over the region (module docstring, pass 5)."""
     g = ctx.grid
     streams = []
-    for i in range(g.n_tile_rows):
-        with np.load(_part(ctx, "candidates", i)) as p:
-            for j in range(g.n_tile_cols):
-                n = int(p[f"n_{j}"])
-                if n:
-                    streams.append(_candidate_stream(ctx, gl, i, j, p[f"cost_{j}"],
-                                                     p[f"idx_{j}"], n))
+    with np.load(os.path.join(ctx.parts, "candidates.npz")) as p:
+        for i, j in g.tiles():
+            n = int(p[f"n_{i}_{j}"])
+            if n:
+                streams.append(_candidate_stream(ctx, gl, i, j, p[f"cost_{i}_{j}"],
+                                                 p[f"idx_{i}_{j}"], n))
     sep2 = (ctx.config.separation_m / g.cell_size_m) ** 2
     kept: list[tuple[float, int]] = []
     kr = np.empty(0)
@@ -954,15 +961,14 @@ def _quicklook(ctx: _Context, sites: list[Site], out_dir: str, title: str):
     pc = _preview_index(0, g.cols, ctx.preview_step)
     z = np.full((pr.size, pc.size), np.nan)
     cost = np.full_like(z, np.nan)
-    for i in range(g.n_tile_rows):
-        with np.load(_part(ctx, "candidates", i)) as cand:
-            for j in range(g.n_tile_cols):
-                r0, r1, c0, c1 = g.bounds(i, j)
-                rs = np.searchsorted(pr, [r0, r1])
-                cs = np.searchsorted(pc, [c0, c1])
-                with np.load(_part(ctx, "scan", i, j)) as p:
-                    z[rs[0]:rs[1], cs[0]:cs[1]] = p["preview"]
-                cost[rs[0]:rs[1], cs[0]:cs[1]] = cand[f"preview_{j}"]
+    with np.load(os.path.join(ctx.parts, "candidates.npz")) as cand:
+        for i, j in g.tiles():
+            r0, r1, c0, c1 = g.bounds(i, j)
+            rs = np.searchsorted(pr, [r0, r1])
+            cs = np.searchsorted(pc, [c0, c1])
+            with np.load(_part(ctx, "scan", i, j)) as p:
+                z[rs[0]:rs[1], cs[0]:cs[1]] = p["preview"]
+            cost[rs[0]:rs[1], cs[0]:cs[1]] = cand[f"preview_{i}_{j}"]
     a, _, c, _, e, f = g.transform
     xs = (c, c + a * g.cols)
     ys = (f, f + e * g.rows)
@@ -990,32 +996,76 @@ def _sites_task(ctx: _Context, gl: _Globals, site_probability, name: str) -> dic
 
 class _Runner:
     """Runs tasks in this process (``workers=0``) or on a Dask cluster
-    (``cluster.dask_client``: a LocalCluster, or ``scheduler`` probed with a timeout)."""
+    (``cluster.dask_client``: a LocalCluster, or ``scheduler`` probed with a timeout).
 
-    def __init__(self, workers, scheduler, timeout_s: float = 20.0):
+    A LocalCluster starts in a background thread (its worker processes take seconds to
+    import what they need) while this process gets on with the first pass itself
+    (``run_while_starting``); an external scheduler is connected to and probed at once,
+    before anything is written.
+    """
+
+    def __init__(self, workers, scheduler, timeout_s: float = 20.0, *, probe=None):
         import contextlib
 
         self.client = None
         self._stack = contextlib.ExitStack()
+        self._thread = None
+        self._error = None
+        self._probe_args = probe
+        self.failed_to_start = False
         if scheduler is None and workers == 0:
             return
-        from .cluster import dask_client
+        from .cluster import child_processes, dask_client
+        from .io.errors import require
 
-        try:
-            self.client = self._stack.enter_context(
-                dask_client(workers=workers, scheduler=scheduler, timeout_s=timeout_s))
-            if scheduler is not None:
-                try:
-                    self.client.wait_for_workers(1, timeout=timeout_s)
-                except (OSError, TimeoutError):
-                    raise InputError(f"--scheduler {scheduler}: the cluster has no worker "
-                                     f"(waited {timeout_s:g} s)") from None
-        except BaseException:
+        require("distributed", "campaign", "running on Dask")
+        self._before = child_processes()
+
+        def start():
+            try:
+                self.client = self._stack.enter_context(
+                    dask_client(workers=workers, scheduler=scheduler, timeout_s=timeout_s))
+                if scheduler is not None:
+                    try:
+                        self.client.wait_for_workers(1, timeout=timeout_s)
+                    except (OSError, TimeoutError):
+                        raise InputError(f"--scheduler {scheduler}: the cluster has no worker "
+                                         f"(waited {timeout_s:g} s)") from None
+                if self._probe_args is not None:
+                    self.probe(*self._probe_args)
+            except BaseException as exc:
+                self._error = exc
+
+        if scheduler is None:
+            self._thread = threading.Thread(target=start, name="lunarhda-cluster-start",
+                                            daemon=True)
+            self._thread.start()
+            return
+        start()
+        self._raise()
+
+    def _raise(self):
+        if self._error is not None:
+            err, self._error = self._error, None
+            self.failed_to_start = True
             self.close()
-            raise
+            raise err
+
+    @property
+    def ready(self) -> bool:
+        """The cluster is up (or failed to start: ``wait`` raises)."""
+        return self._thread is None or not self._thread.is_alive()
+
+    def wait(self):
+        """Wait for the background start; raise what it raised."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        self._raise()
 
     @property
     def dask(self) -> bool:
+        self.wait()
         return self.client is not None
 
     @property
@@ -1026,7 +1076,7 @@ class _Runner:
 
     def probe(self, path: str, out_parent: str):
         """Check that every worker can read the DTM and write beside ``--out``."""
-        if not self.dask:
+        if self.client is None:
             return
         res = self.client.run(_probe, path, out_parent)
         for worker, (problem, trim) in res.items():
@@ -1071,27 +1121,57 @@ class _Runner:
             for fut in futs:
                 fut.cancel()
 
+    def run_while_starting(self, fn, ctx, items, on_done, per_task: int = 1):
+        """``run``, this process taking items itself until the cluster is up."""
+        items = list(items)
+        while items and not self.ready:
+            it = items.pop(0)
+            on_done(it, fn(ctx, *it))
+        self.run(fn, ctx, items, on_done, per_task)
+
     def run_jobs(self, jobs, on_done):
-        """Different tasks at once: ``jobs`` = [(key, fn, args)], in priority order (the
-        first starts first); ``on_done(key, result)`` as each finishes."""
+        """Different tasks at once: ``jobs`` = [(key, fn, args, after)] in priority order
+        (the first starts first), ``after`` the key of an earlier job that must finish
+        first, or None; ``on_done(key, result)`` as each finishes."""
         if not self.dask:
-            for key, fn, args in jobs:
+            for key, fn, args, _ in jobs:
                 on_done(key, fn(*args))
             return
         from dask.distributed import as_completed
 
-        futs = {self.client.submit(fn, *args, pure=False, retries=2, priority=len(jobs) - k): key
-                for k, (key, fn, args) in enumerate(jobs)}
+        futs, by_key = {}, {}
+        for k, (key, fn, args, after) in enumerate(jobs):
+            dep = () if after is None else (by_key[after],)
+            fut = self.client.submit(_after, fn, args, *dep, pure=False, retries=2,
+                                     priority=len(jobs) - k)
+            futs[fut] = key
+            by_key[key] = fut
         try:
-            for fut in as_completed(futs):
+            for fut in as_completed(list(futs)):
                 on_done(futs[fut], fut.result())
         finally:
             for fut in futs:
                 fut.cancel()
 
     def close(self):
+        if self._thread is not None and self._thread.is_alive():
+            # interrupted while the cluster starts (Ctrl-C): kill the processes it has
+            # started, at once, and leave the thread (a daemon) to fail
+            from .cluster import child_processes, kill_processes, quiet_dask
+
+            quiet_dask()
+            kill_processes(child_processes() - self._before)
+            self._thread.join(timeout=0.5)
+            self._thread = None
+            return
         self.client = None
         self._stack.close()
+
+
+def _after(fn, args, *done):
+    """``fn(*args)``, once the tasks ``done`` stand for have finished (Dask passes their
+    results; only the order matters)."""
+    return fn(*args)
 
 
 def _batch(fn, ctx, items) -> list:
@@ -1322,11 +1402,23 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         if not callable(site_probability):
             raise TypeError("site_probability must be callable: f(site, patch) -> float")
         positive("site_probability.patch_radius_m", getattr(site_probability, "patch_radius_m", None))
+        try:
+            import cloudpickle      # Dask's; without Dask the runner names the extra
+        except ImportError:
+            cloudpickle = None
+        if cloudpickle is not None and (scheduler is not None or workers != 0):
+            try:
+                cloudpickle.dumps(site_probability)
+            except Exception as exc:
+                raise TypeError(f"site_probability runs on the Dask workers and must be picklable; "
+                                f"this {type(site_probability).__name__} is not "
+                                f"({' '.join(str(exc).split())[:200]})") from None
     out_dir = os.path.abspath(os.fspath(out_dir))
     grid, finger = _open_input(path, config)
     record = {"version": _PART_VERSION, "input": finger, "config": config.to_record()}
     state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
     if state == "done":
+        shutil.rmtree(os.path.join(out_dir, _TRASH), ignore_errors=True)   # a killed clean-up
         return _result_from_record(out_dir)
     d_bytes = 4 if _dist.big_distance(grid.rows, grid.cols) < 2 ** 32 else 8
     parent = os.path.dirname(out_dir)
@@ -1340,17 +1432,29 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     if grid.crs_wkt is None:
         sys.stderr.write(f"lunarhda map: warning: {path} has no CRS; outputs will have none and "
                          "cell sizes are taken as metres\n")
-    runner = _Runner(workers, scheduler, positive("timeout_s", timeout_s))
+    runner = _Runner(workers, scheduler, positive("timeout_s", timeout_s),
+                     probe=(os.path.abspath(os.fspath(path)), parent))
+    cleanup: list = []
     try:
-        runner.probe(os.path.abspath(os.fspath(path)), parent)
-        return _run(path, out_dir, config, grid, record, runner, progress, site_probability)
+        return _run(path, out_dir, config, grid, record, runner, progress, site_probability,
+                    cleanup)
+    except BaseException:
+        # a LocalCluster that failed to start leaves no trace of a new run
+        if state == "new" and runner.failed_to_start:
+            shutil.rmtree(os.path.join(out_dir, "parts"), ignore_errors=True)
+            with contextlib.suppress(OSError):
+                os.rmdir(out_dir)
+        raise
     finally:
         runner.close()
         while _OPEN:
             _OPEN.popitem()[1].close()
+        for t in cleanup:
+            t.join()
 
 
-def _run(path, out_dir, config, grid, record, runner, progress, site_probability) -> RegionMapResult:
+def _run(path, out_dir, config, grid, record, runner, progress, site_probability,
+         cleanup: list) -> RegionMapResult:
     parts = os.path.join(out_dir, "parts")
     os.makedirs(parts, exist_ok=True)
     manifest = os.path.join(parts, "manifest.json")
@@ -1378,10 +1482,11 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     t0 = time.perf_counter()
     todo = pending(base, "scan", tiles)
     bar.add("scan", len(tiles), len(tiles) - len(todo))
-    ctx_f = runner.scatter(base)
     # small tiles share a task: about a million cells per task at least
     per_task = max(1, 2 ** 20 // (grid.tile * grid.tile))
-    runner.run(_scan_task, ctx_f, todo, lambda it, r: bar.step("scan", "tiles"), per_task)
+    # this process scans while the LocalCluster starts
+    runner.run_while_starting(_scan_task, base, todo, lambda it, r: bar.step("scan", "tiles"),
+                              per_task)
     lo, hi, n_known = math.inf, -math.inf, 0
     for it in tiles:
         with np.load(_part(base, "scan", *it)) as p:
@@ -1455,22 +1560,16 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     gl = _Globals(weights, d_max_r, d_max_s)
     timings["reduce"] = time.perf_counter() - t0
 
-    # pass 4a: site candidates and the cost's quick-look sample, per band
-    t0 = time.perf_counter()
-    gl_f = runner.scatter(gl)
-    todo = [i for i in bands if not os.path.exists(_part(ctx, "candidates", i))]
-    bar.add("candidates", len(bands), len(bands) - len(todo))
-    runner.run(_candidates_task, ctx_f, [(gl_f, i) for i in todo],
-               lambda it, r: bar.step("candidates", "bands"))
-    timings["candidates"] = time.perf_counter() - t0
-
-    # passes 4b and 5 at once: one task per raster, heaviest first, and the sites
-    # (ranking, descriptions, quick-look) as soon as a worker is free
+    # passes 4 and 5 at once: one task per raster, heaviest first; the integrated cost's
+    # (which also ranks each tile's candidates) leads, and the sites (ranking,
+    # descriptions, quick-look) follow it on the first free worker
     t0 = time.perf_counter()
     todo = [n for n in _write_order(list(OUTPUTS))
-            if not os.path.exists(os.path.join(out_dir, f"{n}.tif"))]
+            if not os.path.exists(os.path.join(out_dir, f"{n}.tif"))
+            or (n == "cost_integrated" and not os.path.exists(os.path.join(parts, "candidates.npz")))]
     bar.add("write", len(OUTPUTS), len(OUTPUTS) - len(todo))
     bar.add("sites", 1, 0)
+    gl_f = runner.scatter(gl)
     stats = {}
     got = {}
 
@@ -1482,9 +1581,11 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
             stats.update(res)
             bar.step("write", "rasters")
 
-    jobs = [("sites", _sites_task, (ctx_f, gl_f, site_probability,
-                                    os.path.basename(os.fspath(path))))]
-    jobs += [(n, _write_task, (ctx_f, gl_f, (n,))) for n in todo]
+    jobs = [(n, _write_task, (ctx_f, gl_f, (n,)), None) for n in todo if n == "cost_integrated"]
+    jobs.append(("sites", _sites_task, (ctx_f, gl_f, site_probability,
+                                        os.path.basename(os.fspath(path))),
+                 "cost_integrated" if jobs else None))
+    jobs += [(n, _write_task, (ctx_f, gl_f, (n,)), None) for n in todo if n != "cost_integrated"]
     runner.run_jobs(jobs, done)
     sites = got["sites"]
     status = "ok" if sites else "no_safe_site"
@@ -1516,7 +1617,13 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     })
     write_json(os.path.join(out_dir, "regionmap.json"), nan_to_none(rec))
     if not config.keep_parts:
-        shutil.rmtree(parts, ignore_errors=True)
+        # unlinking gigabytes of parts takes seconds: out of the way at once (a rename),
+        # removed while the cluster shuts down (map_region waits for it)
+        trash = os.path.join(out_dir, _TRASH)
+        os.replace(parts, trash)
+        t = threading.Thread(target=shutil.rmtree, args=(trash, True), name="lunarhda-map-cleanup")
+        t.start()
+        cleanup.append(t)
     return RegionMapResult(out_dir, status, tuple(sites), weights, (grid.rows, grid.cols),
                            grid.cell_size_m, files, computed, len(tiles) - computed, timings, rec)
 
