@@ -1,6 +1,6 @@
 """Landing-region maps at orbital-DTM scale (issue 12): time, memory, scaling.
 
-Run: ``python benchmarks/bench_map.py`` (about 20 min on 2 cores, 20 GB of disk under
+Run: ``python benchmarks/bench_map.py`` (about 25 min on 2 cores, 20 GB of disk under
 /tmp) or ``--quick`` (2048^2 at most, about 3 min). Prints, then summarises in a table:
 
 * end to end on a 16 384^2 synthetic DTM at 1 m/px (``synthdtm``, written once under

@@ -136,10 +136,15 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
                 cluster.close(timeout=2)
 
 
-#: Dask's sampling profiler (every 10 ms) and GIL monitor take a few per cent of a core
-#: from each worker whose tasks are long numba kernels; we never read their reports
+#: our LocalClusters' settings. Dask's sampling profiler (every 10 ms) and GIL monitor
+#: take a few per cent of a core from each worker whose tasks are long numba kernels; we
+#: never read their reports
 _QUIET_WORKERS = {"distributed.worker.profile.enabled": False,
-                  "distributed.admin.system-monitor.gil.enabled": False}
+                  "distributed.admin.system-monitor.gil.enabled": False,
+                  # one task per single-threaded worker at a time: a task queued behind a
+                  # long one on a busy worker would wait while another worker idles, and
+                  # priorities then decide what runs next (regionmap's write pass)
+                  "distributed.scheduler.worker-saturation": 1.0}
 
 
 def worker_environ() -> dict:

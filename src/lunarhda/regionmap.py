@@ -139,8 +139,8 @@ _DTYPES = ("float32", "float64")
 _COMPRESS = ("auto", "zstd", "deflate", "lzw", "none")
 _CLASS_NODATA = 255
 # share of the run each pass takes (16 384^2, 2 workers; for the overall ETA only)
-_PHASE_WEIGHTS = {"scan": 0.03, "planes": 0.62, "distance": 0.07, "reduce": 0.01,
-                  "write": 0.25, "sites": 0.02}
+_PHASE_WEIGHTS = {"scan": 0.04, "planes": 0.48, "distance": 0.12, "reduce": 0.01,
+                  "write": 0.33, "sites": 0.02}
 _PART_VERSION = 1
 _TRASH = ".parts-removed"
 
@@ -1132,23 +1132,40 @@ class _Runner:
     def run_jobs(self, jobs, on_done):
         """Different tasks at once: ``jobs`` = [(key, fn, args, after)] in priority order
         (the first starts first), ``after`` the key of an earlier job that must finish
-        first, or None; ``on_done(key, result)`` as each finishes."""
+        first, or None; ``on_done(key, result)`` as each finishes.
+
+        A job with ``after`` is submitted when that job is done (not handed to Dask as a
+        dependency: Dask would queue it on the worker that holds the dependency, behind
+        whatever that worker already has, while the other worker may run dry).
+        """
         if not self.dask:
             for key, fn, args, _ in jobs:
                 on_done(key, fn(*args))
             return
         from dask.distributed import as_completed
 
-        futs, by_key = {}, {}
-        for k, (key, fn, args, after) in enumerate(jobs):
-            dep = () if after is None else (by_key[after],)
-            fut = self.client.submit(_after, fn, args, *dep, pure=False, retries=2,
-                                     priority=len(jobs) - k)
+        keys = {job[0] for job in jobs}
+        waiting: dict = {}
+        futs = {}
+
+        def submit(k, key, fn, args):
+            fut = self.client.submit(fn, *args, pure=False, retries=2, priority=len(jobs) - k)
             futs[fut] = key
-            by_key[key] = fut
+            return fut
+
+        first = []
+        for k, (key, fn, args, after) in enumerate(jobs):
+            if after is not None and after in keys:
+                waiting.setdefault(after, []).append((k, key, fn, args))
+            else:
+                first.append(submit(k, key, fn, args))
         try:
-            for fut in as_completed(list(futs)):
-                on_done(futs[fut], fut.result())
+            ac = as_completed(first)
+            for fut in ac:
+                key = futs[fut]
+                on_done(key, fut.result())
+                for job in waiting.pop(key, []):
+                    ac.add(submit(*job))
         finally:
             for fut in futs:
                 fut.cancel()
@@ -1166,12 +1183,6 @@ class _Runner:
             return
         self.client = None
         self._stack.close()
-
-
-def _after(fn, args, *done):
-    """``fn(*args)``, once the tasks ``done`` stand for have finished (Dask passes their
-    results; only the order matters)."""
-    return fn(*args)
 
 
 def _batch(fn, ctx, items) -> list:
