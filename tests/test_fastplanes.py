@@ -112,8 +112,9 @@ def test_consensus_kernel_matches_window_by_window_reference(stride, sel_stride,
     rough = np.full(Z.shape, np.nan)
     n_in = np.zeros(Z.shape, np.int32)
     tau = np.full(blocks.shape[0], np.nan)
+    # row0, col0 given as fit_planes_fast gives them: one compiled signature for both
     C.consensus_planes(Z, s, hw, q, tile, stride, sel_stride, robust, blocks, scale_form, 2.5, 4,
-                       G, half, z_half, n_out, zs_out, slope, rough, n_in, tau)
+                       G, half, z_half, n_out, zs_out, slope, rough, n_in, tau, 0, 0)
     assert np.isfinite(tau).all() and (tau > 0.02).all()
     done = robust & np.isfinite(ref_slope)
     assert done.sum() > 0.9 * robust.sum()
@@ -150,7 +151,7 @@ def test_consensus_kernel_matches_reference_on_random_maps(seed, rows, cols, hw,
     rough = np.full(Z.shape, np.nan)
     n_in = np.zeros(Z.shape, np.int32)
     C.consensus_planes(Z, s, hw, q, tile, stride, sel_stride, robust, blocks, 0, 2.5, 4, G, half,
-                       z_half, n_out, zs_out, slope, rough, n_in, np.full(len(blocks), np.nan))
+                       z_half, n_out, zs_out, slope, rough, n_in, np.full(len(blocks), np.nan), 0, 0)
     # the two may differ on whether a nearly collinear inlier set still defines a plane
     # (eigen-solver round-off): compare where both fitted, and require that to be almost all
     done = np.isfinite(ref[1]) & np.isfinite(slope)
@@ -210,7 +211,9 @@ def test_fast_options_are_validated():
 
 def _robust_case(seed, hw=4):
     """A mesa edge with rocks and holes, its least-squares planes and a set of cells."""
-    Z = _slant_map(seed)[:30, :28]
+    # contiguous, as the maps fit_planes passes (a strided view would make numba compile
+    # every kernel of these tests a second time, for layout 'A'; the values are the same)
+    Z = np.ascontiguousarray(_slant_map(seed)[:30, :28])
     s, q = 0.1, max(1, hw // 2)
     exclude = np.zeros(Z.shape, bool)
     normal, z_s, slope, dev, _, _, n_used, status = F.box_planes(Z, s, hw, 8, G, exclude, 0.0)
@@ -235,7 +238,9 @@ def test_lmeds_robust_matches_per_window_reference(stride, full_refine, scale_fo
             full_refine, half, z_half, q)
     ref = R.lmeds_robust_reference(*args, normal, z_s, slope, dev, n_in, status)
     got = [a.copy() for a in (normal, z_s, slope, dev, n_in, status)]
-    F.lmeds_robust(*args, *got)
+    # the map is this array (the defaults id_row0 = id_col0 = 0, id_cols = cols), given as
+    # fit_planes_fast gives them: one compiled signature for both
+    F.lmeds_robust(*args, *got, 0, 0, Z.shape[1])
     np.testing.assert_array_equal(got[5], ref[5])
     done = ref[5][rr, cc] == 0
     assert done.sum() > 20
