@@ -17,10 +17,9 @@ KINECT = os.path.join(DATA, "depth", "frame_20121214T142255.814212")
 
 
 @pytest.fixture(scope="module")
-def autzen_out(tmp_path_factory):
-    out = tmp_path_factory.mktemp("autzen") / "o"
-    assert main(["designate", AUTZEN, "--out", str(out), "--gsd", "1.0", "--no-figures"]) == 0
-    return out
+def autzen_out(autzen_designated):
+    # designate AUTZEN --gsd 1.0 --no-figures (conftest: run once for this module and test_readers)
+    return autzen_designated
 
 
 def test_autzen_rasters_overlay_the_laz_in_its_own_crs(autzen_out):

@@ -218,11 +218,9 @@ def test_designate_pcd_camera_down_on_request_warns(tmp_path, capsys):
     assert "warning: the dominant plane" in err
 
 
-def test_designate_real_laz_and_depth_errors(tmp_path, capsys):
-    out = tmp_path / "a"
-    assert main(["designate", os.path.join(DATA, "earth", "autzen_trim.laz"), "--out", str(out),
-                 "--gsd", "1.0", "--no-figures"]) == 0
-    rec = json.loads((out / "result.json").read_text())
+def test_designate_real_laz_and_depth_errors(autzen_designated, tmp_path, capsys):
+    # designate autzen_trim.laz --gsd 1.0 --no-figures (conftest: run once, shared with test_geo)
+    rec = json.loads((autzen_designated / "result.json").read_text())
     assert rec["crs"]["unit_m"] == 0.3048 and rec["crs"]["unit"] == "foot" and rec["status"] == "ok"
     t, tm = rec["target"], rec["target_m"]
     assert t["x"] == pytest.approx(tm["x"] / 0.3048) and 406 < t["z"] < 521     # back in feet
