@@ -2,6 +2,8 @@
 import json
 import math
 import os
+import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -86,11 +88,19 @@ def test_scenarios_have_a_gentle_rock_free_safe_zone(name):
     assert np.abs(z[inside] - A @ coef).max() < 0.05   # no rock, no step inside it
 
 
-def test_same_table_with_one_and_two_workers_and_in_process(tmp_path):
-    a = run_campaign(TINY, str(tmp_path / "w0"), workers=0, progress=False)
+@pytest.fixture(scope="module")
+def tiny_campaign(tmp_path_factory):
+    """TINY run once in this process: its directory and returned summary, shared by the tests
+    that only read it (a test that changes it works on a copy)."""
+    out = tmp_path_factory.mktemp("tiny") / "w0"
+    return out, run_campaign(TINY, str(out), workers=0, progress=False)
+
+
+def test_same_table_with_one_and_two_workers_and_in_process(tiny_campaign, tmp_path):
+    w0, a = tiny_campaign
     run_campaign(TINY, str(tmp_path / "w1"), workers=1, progress=False)
     run_campaign(TINY, str(tmp_path / "w2"), workers=2, progress=False)
-    r0, r1, r2 = (load_runs(str(tmp_path / w)) for w in ("w0", "w1", "w2"))
+    r0, r1, r2 = (load_runs(str(w)) for w in (w0, tmp_path / "w1", tmp_path / "w2"))
     _same(r0, r1)
     _same(r0, r2)
     assert len(r0) == 3 * 2
@@ -99,34 +109,37 @@ def test_same_table_with_one_and_two_workers_and_in_process(tmp_path):
 
 def test_resume_after_interruption(tmp_path):
     out = str(tmp_path / "c")
-    cfg = CampaignConfig((TerrainSpec("lunar-smooth"), TerrainSpec("steep")), runs=3,
+    # 2 terrains x 2 runs, stopped after the first: the resume finishes a terrain that was
+    # begun and runs one that was not
+    cfg = CampaignConfig((TerrainSpec("lunar-smooth"), TerrainSpec("steep")), runs=2,
                          strategies=("ls", "ls+dtns"), seed=3)
     with pytest.raises(KeyboardInterrupt):
-        run_campaign(cfg, out, workers=0, progress=False, _stop_after=2)
-    assert len(os.listdir(os.path.join(out, "parts"))) == 2
+        run_campaign(cfg, out, workers=0, progress=False, _stop_after=1)
+    assert len(os.listdir(os.path.join(out, "parts"))) == 1
     mtimes = {p: os.stat(os.path.join(out, "parts", p)).st_mtime_ns for p in os.listdir(os.path.join(out, "parts"))}
     with pytest.raises(ValueError, match="already holds a campaign"):
         run_campaign(cfg, out, workers=0, progress=False)
     with pytest.raises(ValueError, match="other parameters"):
-        run_campaign(CampaignConfig(cfg.terrains, runs=4, strategies=cfg.strategies, seed=3), out,
+        run_campaign(CampaignConfig(cfg.terrains, runs=3, strategies=cfg.strategies, seed=3), out,
                      workers=0, resume=True, progress=False)
     run_campaign(cfg, out, workers=0, resume=True, progress=False)
     for p, t in mtimes.items():  # finished runs were not recomputed
         assert os.stat(os.path.join(out, "parts", p)).st_mtime_ns == t
     rows = load_runs(out)
     keys = [(r["terrain"], r["run"], r["strategy"]) for r in rows]
-    assert len(keys) == len(set(keys)) == 2 * 3 * 2
+    assert len(keys) == len(set(keys)) == 2 * 2 * 2
     fresh = str(tmp_path / "fresh")
     run_campaign(cfg, fresh, workers=0, progress=False)
     _same(rows, load_runs(fresh))
 
 
-def test_resume_recomputes_empty_and_corrupt_parts(tmp_path, capsys):
+def test_resume_recomputes_empty_and_corrupt_parts(tiny_campaign, tmp_path, capsys):
     # a 0-byte part (killed before the write), a torn one, and a stray temporary file: on
     # --resume they are recomputed (with a warning), not fatal, and the table is the same
+    # (on a copy of the finished TINY campaign, timestamps kept)
     out = tmp_path / "c"
-    cfg = CampaignConfig((TerrainSpec("lunar-smooth"),), runs=3, strategies=("ls", "ls+dtns"), seed=5)
-    run_campaign(cfg, str(out), workers=0, progress=False)
+    cfg = TINY
+    shutil.copytree(tiny_campaign[0], out)
     good = load_runs(str(out))
     parts = sorted(p for p in os.listdir(out / "parts") if p.endswith(".parquet"))
     (out / "parts" / parts[0]).write_bytes(b"")
@@ -181,13 +194,13 @@ def test_nothing_is_written_before_the_terrains_and_the_cluster_are_known_to_wor
     with pytest.raises(ValueError, match="cannot connect"):
         run_campaign(TINY, str(out), scheduler=f"tcp://127.0.0.1:{port}", progress=False)
     assert not out.exists()
-    run_campaign(TINY, str(out), workers=0, progress=False)    # and a plain rerun is not blocked
+    # and a plain rerun is not blocked (one run is enough to show it)
+    run_campaign(replace(TINY, runs=1), str(out), workers=0, progress=False)
     assert (out / "summary.json").exists()
 
 
-def test_report_and_summary_files(tmp_path):
-    out = tmp_path / "r"
-    run_campaign(TINY, str(out), workers=0, progress=False)
+def test_report_and_summary_files(tiny_campaign):
+    out = tiny_campaign[0]
     s = json.loads((out / "summary.json").read_text())
     v = s["terrains"]["lunar-smooth"]["ls+dtnr+dtns"]
     for key in ("n", "safe_probability", "safe_probability_ci95", "rmse_m", "rmse_m_ci95",
