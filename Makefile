@@ -14,8 +14,11 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(VENV)/bin/lunarhda demo --out out/demo
 
+# two test processes (one per core; each file's tests stay in one process, so that module
+# fixtures are built once), then the tests that time a process, alone
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not serial"
+	$(PY) -m pytest -q -m serial -p no:cacheprovider
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -m kernels -p no:cacheprovider
 
 bench: $(STAMP)

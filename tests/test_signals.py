@@ -16,6 +16,9 @@ import pytest
 from lunarhda.io import write_geotiff
 from lunarhda.terrain import Dem
 
+# these tests time a process (Ctrl-C must stop it within 2 s): make test runs them alone
+pytestmark = pytest.mark.serial
+
 EXE = os.path.join(os.path.dirname(sys.executable), "lunarhda")
 
 
