@@ -177,8 +177,11 @@ class RegionMapConfig:
     compress : {"auto", "zstd", "deflate", "lzw", "none"}
         Lossless compression of the rasters. ``"auto"``: ZSTD for the class and mask
         rasters (50-100x smaller), none for the float maps, whose low mantissa bits are
-        noise: ZSTD saves 10-15 % of their size at 3-5x the write time (with GDAL's
-        floating-point predictor, about 30 % at 10x).
+        noise: ZSTD saved 10-15 % of their size at 3-5x the write time on real DTMs
+        (with GDAL's floating-point predictor, about 30 % at 10x). On the smooth
+        synthetic 8192^2 DTM (2026-12-18) ``"zstd"`` halved all 11 rasters (2.88 ->
+        1.46 GB) for 20 % more write time with one worker and none with two, where the
+        disk binds: worth it for big maps on a slow disk.
     band : int or None
         Band of a multi-band DTM (one with several bands is refused without it, as by
         ``io.read_dem``: its first band is rarely the elevation).
@@ -1460,8 +1463,8 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         runner.close()
         while _OPEN:
             _OPEN.popitem()[1].close()
-        for t in cleanup:
-            t.join()
+        for trash in cleanup:
+            shutil.rmtree(trash, ignore_errors=True)
 
 
 def _run(path, out_dir, config, grid, record, runner, progress, site_probability,
@@ -1628,13 +1631,11 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     })
     write_json(os.path.join(out_dir, "regionmap.json"), nan_to_none(rec))
     if not config.keep_parts:
-        # unlinking gigabytes of parts takes seconds: out of the way at once (a rename),
-        # removed while the cluster shuts down (map_region waits for it)
+        # out of the way at once (a rename); unlinked once the cluster has shut down
+        # (deleting gigabytes beside the shutdown delayed it past Dask's close timeout)
         trash = os.path.join(out_dir, _TRASH)
         os.replace(parts, trash)
-        t = threading.Thread(target=shutil.rmtree, args=(trash, True), name="lunarhda-map-cleanup")
-        t.start()
-        cleanup.append(t)
+        cleanup.append(trash)
     return RegionMapResult(out_dir, status, tuple(sites), weights, (grid.rows, grid.cols),
                            grid.cell_size_m, files, computed, len(tiles) - computed, timings, rec)
 
