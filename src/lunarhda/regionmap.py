@@ -177,8 +177,9 @@ class RegionMapConfig:
     compress : {"auto", "zstd", "deflate", "lzw", "none"}
         Lossless compression of the rasters. ``"auto"``: ZSTD for the class and mask
         rasters (50-100x smaller), none for the float maps, whose low mantissa bits are
-        noise: ZSTD saved 10-15 % of their size at 3-5x the write time on real DTMs
-        (with GDAL's floating-point predictor, about 30 % at 10x). On the smooth
+        noise: an earlier measurement (its DTM not recorded) had ZSTD save 10-15 % of
+        their size at 3-5x the write time (with GDAL's floating-point predictor, about
+        30 % at 10x). On the smooth
         synthetic 8192^2 DTM (2026-12-18) ``"zstd"`` halved all 11 rasters (2.88 ->
         1.46 GB) for 20 % more write time with one worker and none with two, where the
         disk binds: worth it for big maps on a slow disk.
