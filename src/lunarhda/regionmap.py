@@ -142,7 +142,6 @@ _CLASS_NODATA = 255
 _PHASE_WEIGHTS = {"scan": 0.04, "planes": 0.48, "distance": 0.12, "reduce": 0.01,
                   "write": 0.33, "sites": 0.02}
 _PART_VERSION = 1
-_TRASH = ".parts-removed"
 
 
 def _default_hda() -> HdaConfig:
@@ -1009,8 +1008,6 @@ class _Runner:
     """
 
     def __init__(self, workers, scheduler, timeout_s: float = 20.0, *, probe=None):
-        import contextlib
-
         self.client = None
         self._stack = contextlib.ExitStack()
         self._thread = None
@@ -1433,7 +1430,6 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     record = {"version": _PART_VERSION, "input": finger, "config": config.to_record()}
     state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
     if state == "done":
-        shutil.rmtree(os.path.join(out_dir, _TRASH), ignore_errors=True)   # a killed clean-up
         return _result_from_record(out_dir)
     d_bytes = 4 if _dist.big_distance(grid.rows, grid.cols) < 2 ** 32 else 8
     parent = os.path.dirname(out_dir)
@@ -1449,10 +1445,8 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
                          "cell sizes are taken as metres\n")
     runner = _Runner(workers, scheduler, positive("timeout_s", timeout_s),
                      probe=(os.path.abspath(os.fspath(path)), parent))
-    cleanup: list = []
     try:
-        return _run(path, out_dir, config, grid, record, runner, progress, site_probability,
-                    cleanup)
+        return _run(path, out_dir, config, grid, record, runner, progress, site_probability)
     except BaseException:
         # a LocalCluster that failed to start leaves no trace of a new run
         if state == "new" and runner.failed_to_start:
@@ -1464,12 +1458,9 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         runner.close()
         while _OPEN:
             _OPEN.popitem()[1].close()
-        for trash in cleanup:
-            shutil.rmtree(trash, ignore_errors=True)
 
 
-def _run(path, out_dir, config, grid, record, runner, progress, site_probability,
-         cleanup: list) -> RegionMapResult:
+def _run(path, out_dir, config, grid, record, runner, progress, site_probability) -> RegionMapResult:
     parts = os.path.join(out_dir, "parts")
     os.makedirs(parts, exist_ok=True)
     manifest = os.path.join(parts, "manifest.json")
@@ -1632,11 +1623,7 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     })
     write_json(os.path.join(out_dir, "regionmap.json"), nan_to_none(rec))
     if not config.keep_parts:
-        # out of the way at once (a rename); unlinked once the cluster has shut down
-        # (deleting gigabytes beside the shutdown delayed it past Dask's close timeout)
-        trash = os.path.join(out_dir, _TRASH)
-        os.replace(parts, trash)
-        cleanup.append(trash)
+        shutil.rmtree(parts, ignore_errors=True)
     return RegionMapResult(out_dir, status, tuple(sites), weights, (grid.rows, grid.cols),
                            grid.cell_size_m, files, computed, len(tiles) - computed, timings, rec)
 
