@@ -459,6 +459,20 @@ def test_a_local_cluster_that_fails_to_start_leaves_nothing(dtm, tmp_path, monke
     assert not (tmp_path / "out").exists()
 
 
+def test_a_truncated_dtm_is_one_line_and_leaves_nothing(tmp_path):
+    # the header is intact (size, CRS, transform pass the checks); the tiles' data are cut off,
+    # which only the first read finds
+    from lunarhda.synthdtm import SyntheticDtmConfig, write_synthetic_dtm
+
+    full = tmp_path / "full.tif"
+    write_synthetic_dtm(str(full), SyntheticDtmConfig(shape=(512, 512), seed=3))
+    cut = tmp_path / "cut.tif"
+    cut.write_bytes(full.read_bytes()[:5000])
+    with pytest.raises(InputError, match=r"cut.tif: cannot read rows .* \(truncated or corrupt"):
+        map_region(cut, tmp_path / "out", RegionMapConfig(tile=128), workers=0, progress=False)
+    assert not (tmp_path / "out").exists()
+
+
 def test_real_lola_tile_on_the_command_line(tmp_path, capsys):
     # 1600 m/px: a 5 km footprint (5 x 5 cells, 8 km), 5 deg over it, 50 m roughness
     from lunarhda.cli import main

@@ -471,8 +471,16 @@ def _dataset(path: str):
 def _read(ctx: _Context, src, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
     """lunarhda cells ``[r0, r1) x [c0, c1)`` in metres, NaN = unknown: the very values
     ``io.read_dem`` gives (nodata masked, the band's scale and offset, its unit)."""
+    import rasterio
+
     g = ctx.grid
-    data = src.read(g.band, window=g.window(r0, r1, c0, c1), masked=True).astype(np.float64)
+    try:
+        data = src.read(g.band, window=g.window(r0, r1, c0, c1), masked=True).astype(np.float64)
+    except rasterio.errors.RasterioIOError as exc:
+        # GDAL's own reason is on the exception's cause ("Read failed. See previous ...")
+        why = " ".join(str(exc.__cause__ or exc).split())[:200]
+        raise InputError(f"{ctx.path}: cannot read rows {r0}-{r1 - 1}, columns {c0}-{c1 - 1} "
+                         f"(truncated or corrupt file?): {why}") from None
     z = data.filled(np.nan) * g.scale + g.offset
     z = np.where(np.isfinite(z), z * g.z_unit_m, np.nan)
     return np.ascontiguousarray(g.to_raster(z))
@@ -1356,9 +1364,8 @@ def _check_out_dir(out_dir: str, resume: bool, record: dict) -> str:
                 raise InputError(f"{out_dir} already holds a region map; use --resume or another --out")
             for key in ("input", "config"):
                 if old.get(key) != record[key]:
-                    what = "DTM" if key == "input" else "parameters"
-                    raise InputError(f"--resume: the region map in {out_dir} was made from another "
-                                     f"{what}")
+                    what = "from another DTM" if key == "input" else "with other parameters"
+                    raise InputError(f"--resume: the region map in {out_dir} was made {what}")
             return state
     if os.path.isdir(out_dir) and os.listdir(out_dir):
         raise InputError(f"--out {out_dir} exists and is not empty (and holds no region map)")
@@ -1447,9 +1454,11 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
                      probe=(os.path.abspath(os.fspath(path)), parent))
     try:
         return _run(path, out_dir, config, grid, record, runner, progress, site_probability)
-    except BaseException:
-        # a LocalCluster that failed to start leaves no trace of a new run
-        if state == "new" and runner.failed_to_start:
+    except BaseException as exc:
+        # a new run that stops on a bad input (a truncated DTM found by a read) or on a
+        # LocalCluster that failed to start leaves no trace; an interrupted one keeps its
+        # parts for --resume
+        if state == "new" and (runner.failed_to_start or isinstance(exc, InputError)):
             shutil.rmtree(os.path.join(out_dir, "parts"), ignore_errors=True)
             with contextlib.suppress(OSError):
                 os.rmdir(out_dir)
