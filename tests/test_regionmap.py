@@ -523,6 +523,64 @@ def test_a_dtm_in_feet_is_mapped_in_metres_like_read_dem(tmp_path):
     assert gj["units"].lower().startswith("us survey foot")
 
 
+def _encoded_dtm(path, kind, z_up):
+    """``z_up`` (NaN = unknown) stored as one of the encodings DTMs come in."""
+    rows, cols = z_up.shape
+    known = np.isfinite(z_up)
+    prof = dict(driver="GTiff", height=rows, width=cols, count=1, crs=MOON_SOUTH_POLAR_STEREOGRAPHIC,
+                transform=from_origin(1000.0, -2000.0 + rows, 1.0, 1.0), tiled=True,
+                blockxsize=32, blockysize=32)
+    scale, offset, nodata, mask = 1.0, 0.0, None, None
+    if kind == "float32, NaN nodata, an infinite cell":
+        dt, nodata = "float32", float("nan")
+        raw = np.where(known, z_up, np.nan)
+        raw[5, 9] = np.inf
+    elif kind == "float32, no nodata, NaN cells":
+        dt, raw = "float32", np.where(known, z_up, np.nan)
+    elif kind == "int16, nodata, scale and offset":
+        dt, nodata, scale, offset = "int16", -32768, 0.5, 1200.0
+        raw = np.where(known, np.round((z_up - offset) / scale), nodata)
+    elif kind == "int16, nodata, negative scale":
+        dt, nodata, scale, offset = "int16", -32768, -0.25, 3000.0
+        raw = np.where(known, np.round((z_up - offset) / scale), nodata)
+    elif kind == "float32, internal mask":
+        dt, raw, mask = "float32", np.where(known, z_up, -1.0), known
+    elif kind == "float64, a cell that overflows its scale":
+        # 1e-300 m per stored unit: one stored value becomes inf once scaled (unknown)
+        dt, scale = "float64", 1e300
+        raw = np.where(known, z_up / scale, np.nan)
+        raw[60, 33] = 1e10
+    else:
+        raise AssertionError(kind)
+    with rasterio.Env(GDAL_TIFF_INTERNAL_MASK=True), \
+            rasterio.open(path, "w", dtype=dt, nodata=nodata, **prof) as dst:
+        dst.write(raw[::-1].astype(dt), 1)
+        dst.scales, dst.offsets = (scale,), (offset,)
+        if mask is not None:
+            dst.write_mask(mask[::-1])
+    return str(path)
+
+
+@pytest.mark.parametrize("kind", ["float32, NaN nodata, an infinite cell",
+                                  "float32, no nodata, NaN cells",
+                                  "int16, nodata, scale and offset",
+                                  "int16, nodata, negative scale",
+                                  "float32, internal mask",
+                                  "float64, a cell that overflows its scale"])
+def test_every_encoding_reads_as_read_dem_reads_it(tmp_path, kind):
+    # the tiles (and the scan's extremes, taken on the stored values) must hold exactly
+    # what read_dem gives: the same unknown cells, height reference and maps
+    path = _encoded_dtm(tmp_path / "dtm.tif", kind, _terrain((96, 80), seed=7))
+    cfg = RegionMapConfig(tile=32, dtype="float64", sites=2)
+    res = map_region(path, tmp_path / "out", cfg, workers=0, progress=False)
+    dem = read_dem(path)
+    z = dem.z_m
+    rec = res.record
+    assert rec["n_known_cells"] == int(np.isfinite(z).sum())
+    assert rec["z_ref_m"] == midrange_m(np.nanmin(z), np.nanmax(z))
+    _compare_with_memory(res.out_dir, run_hda(dem, cfg.hda, rng=cfg.seed), cfg.hda)
+
+
 def test_synthetic_dtm_is_the_same_in_any_window():
     cfg = SyntheticDtmConfig(shape=(400, 300), seed=11, crater_diameter_m=(3.0, 80.0))
     whole = synthetic_dtm_window(cfg, (0, 400), (0, 300))

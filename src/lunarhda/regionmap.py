@@ -22,7 +22,9 @@ stopped and computes no tile twice):
 
 0. **scan**, per tile: known cells, lowest and highest height (the fast method's height
    reference is the map's mid-range, ``planes.midrange_m``, the same number whether
-   computed from tiles or from the map), and the quick-look sample of the DTM.
+   computed from tiles or from the map), and the quick-look sample of the DTM. The
+   extremes are taken on the file's own values and converted after (the conversion is
+   monotonic, rounding included: the same numbers at a third of the cost).
 1. **planes**, per tile: the window ``planes.frame_window`` of the tile plus the
    footprint half-width ``hw`` (the footprint test of a cell reads cells ``hw`` away),
    i.e. ``tile_margin + hw`` cells on each side: ``planes.tile_margin`` derives the
@@ -74,7 +76,9 @@ stays in the worker's copy.
 
 Execution: ``workers=0`` runs the tasks one after the other in this process (one thread:
 for small maps, debugging and tests); otherwise a Dask ``LocalCluster`` (one
-single-threaded worker per core by default) or ``scheduler="tcp://host:port"``. Workers
+single-threaded worker per core by default; it starts in a thread as soon as the
+arguments are checked, while the input is opened and checked and the first tiles are
+scanned here, and a bad input kills it) or ``scheduler="tcp://host:port"``. Workers
 read the DTM and write the parts and rasters themselves (tiles are not shipped through
 the scheduler), so an external cluster's workers must see the same paths: this is
 checked before anything is written. Dask starts worker processes with ``spawn``: a
@@ -468,22 +472,54 @@ def _dataset(path: str):
     return _OPEN[key]
 
 
-def _read(ctx: _Context, src, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
-    """lunarhda cells ``[r0, r1) x [c0, c1)`` in metres, NaN = unknown: the very values
-    ``io.read_dem`` gives (nodata masked, the band's scale and offset, its unit)."""
+def _read_raw(ctx: _Context, src, r0: int, r1: int, c0: int, c1: int):
+    """The file's values on lunarhda cells ``[r0, r1) x [c0, c1)`` (its dtype, lunarhda
+    orientation: a flipped view) and their validity (bool, or None: every cell the
+    file holds a number for is valid).
+
+    A band whose mask is its NaN nodata (or that has none) is read without GDAL's mask:
+    GDAL's rule there is "NaN is unknown", which ``_to_metres`` applies anyway.
+    """
     import rasterio
+    from rasterio.enums import MaskFlags
 
     g = ctx.grid
+    w = g.window(r0, r1, c0, c1)
+    flags = src.mask_flag_enums[g.band - 1]
+    plain = flags == [MaskFlags.all_valid] or (
+        flags == [MaskFlags.nodata] and src.nodata is not None and math.isnan(src.nodata))
     try:
-        data = src.read(g.band, window=g.window(r0, r1, c0, c1), masked=True).astype(np.float64)
+        if plain:
+            data, valid = src.read(g.band, window=w), None
+        else:
+            m = src.read(g.band, window=w, masked=True)
+            data, valid = m.data, ~np.ma.getmaskarray(m)
     except rasterio.errors.RasterioIOError as exc:
         # GDAL's own reason is on the exception's cause ("Read failed. See previous ...")
         why = " ".join(str(exc.__cause__ or exc).split())[:200]
         raise InputError(f"{ctx.path}: cannot read rows {r0}-{r1 - 1}, columns {c0}-{c1 - 1} "
                          f"(truncated or corrupt file?): {why}") from None
-    z = data.filled(np.nan) * g.scale + g.offset
-    z = np.where(np.isfinite(z), z * g.z_unit_m, np.nan)
-    return np.ascontiguousarray(g.to_raster(z))
+    return g.to_raster(data), (None if valid is None else g.to_raster(valid))
+
+
+def _to_metres(g: _Grid, data: np.ndarray, valid) -> np.ndarray:
+    """Heights in metres, NaN = unknown, of the file's values: the very values
+    ``io.read_dem`` gives (nodata masked, the band's scale and offset, its unit)."""
+    z = np.array(data, dtype=np.float64, order="C")
+    if valid is not None:
+        z[~valid] = np.nan
+    with np.errstate(over="ignore"):     # a value its scale overflows is unknown
+        z *= g.scale
+        z += g.offset
+        bad = ~np.isfinite(z)
+        z *= g.z_unit_m
+    z[bad] = np.nan
+    return z
+
+
+def _read(ctx: _Context, src, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+    """lunarhda cells ``[r0, r1) x [c0, c1)`` in metres, NaN = unknown (``_to_metres``)."""
+    return _to_metres(ctx.grid, *_read_raw(ctx, src, r0, r1, c0, c1))
 
 
 def _save(path: str, **arrays):
@@ -504,16 +540,39 @@ def _preview_index(lo: int, hi: int, step: int) -> np.ndarray:
 
 
 def _scan_task(ctx: _Context, i: int, j: int) -> dict:
+    """Known cells, lowest and highest height of tile (i, j), and its quick-look sample.
+
+    The extremes are taken on the file's values and converted after: the conversion
+    (``_to_metres``) is monotonic, rounding included, so this gives the converted
+    tile's extremes exactly, at a third of the cost; where it could overflow the tile is
+    converted whole.
+    """
+    g = ctx.grid
+    r0, r1, c0, c1 = g.bounds(i, j)
     with _env(ctx):
-        r0, r1, c0, c1 = ctx.grid.bounds(i, j)
-        z = _read(ctx, _dataset(ctx.path), r0, r1, c0, c1)
-    known = np.isfinite(z)
-    n = int(known.sum())
+        data, valid = _read_raw(ctx, _dataset(ctx.path), r0, r1, c0, c1)
+    ok = np.isfinite(data) if data.dtype.kind == "f" else None
+    if valid is not None:
+        ok = valid if ok is None else ok & valid
+    vals = data[ok] if ok is not None else data.ravel()
+    n = int(vals.size)
+    lo = hi = math.nan
+    if n:
+        ends = _to_metres(g, np.array([vals.min(), vals.max()], dtype=data.dtype), None)
+        if np.isfinite(ends).all():
+            lo, hi = float(ends.min()), float(ends.max())
+        else:
+            z = _to_metres(g, data, valid)
+            known = np.isfinite(z)
+            n = int(known.sum())
+            if n:
+                lo, hi = float(z[known].min()), float(z[known].max())
     pr = _preview_index(r0, r1, ctx.preview_step) - r0
     pc = _preview_index(c0, c1, ctx.preview_step) - c0
-    out = {"n_known": n, "z_min": float(z[known].min()) if n else math.nan,
-           "z_max": float(z[known].max()) if n else math.nan}
-    _save(_part(ctx, "scan", i, j), preview=z[np.ix_(pr, pc)], **{k: np.array(v) for k, v in out.items()})
+    sub = np.ix_(pr, pc)
+    preview = _to_metres(g, data[sub], None if valid is None else valid[sub])
+    out = {"n_known": n, "z_min": lo, "z_max": hi}
+    _save(_part(ctx, "scan", i, j), preview=preview, **{k: np.array(v) for k, v in out.items()})
     return out
 
 
@@ -1180,6 +1239,7 @@ class _Runner:
                 fut.cancel()
 
     def close(self):
+        """Stop the cluster (idempotent)."""
         if self._thread is not None and self._thread.is_alive():
             # interrupted while the cluster starts (Ctrl-C): kill the processes it has
             # started, at once, and leave the thread (a daemon) to fail
@@ -1433,13 +1493,29 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
                                 f"this {type(site_probability).__name__} is not "
                                 f"({' '.join(str(exc).split())[:200]})") from None
     out_dir = os.path.abspath(os.fspath(out_dir))
+    parent = os.path.dirname(out_dir)
+    positive("timeout_s", timeout_s)
+    probe = (os.path.abspath(os.fspath(path)), parent)
+    # a LocalCluster's processes take seconds to start: they start now, while the input
+    # is checked (a bad input then kills them); an external scheduler is connected to
+    # once the input is known to be good
+    runner = _Runner(workers, None, timeout_s, probe=probe) if scheduler is None else None
+    try:
+        return _map_region(path, out_dir, parent, config, workers, scheduler, resume, progress,
+                           site_probability, timeout_s, probe, runner)
+    finally:
+        if runner is not None:
+            runner.close()
+
+
+def _map_region(path, out_dir, parent, config, workers, scheduler, resume, progress,
+                site_probability, timeout_s, probe, runner) -> RegionMapResult:
     grid, finger = _open_input(path, config)
     record = {"version": _PART_VERSION, "input": finger, "config": config.to_record()}
     state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
     if state == "done":
         return _result_from_record(out_dir)
     d_bytes = 4 if _dist.big_distance(grid.rows, grid.cols) < 2 ** 32 else 8
-    parent = os.path.dirname(out_dir)
     if not os.path.isdir(parent):
         raise InputError(f"the parent of --out does not exist: {parent}")
     need = _estimate_bytes(grid, config, d_bytes)
@@ -1450,8 +1526,8 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     if grid.crs_wkt is None:
         sys.stderr.write(f"lunarhda map: warning: {path} has no CRS; outputs will have none and "
                          "cell sizes are taken as metres\n")
-    runner = _Runner(workers, scheduler, positive("timeout_s", timeout_s),
-                     probe=(os.path.abspath(os.fspath(path)), parent))
+    if runner is None:
+        runner = _Runner(workers, scheduler, timeout_s, probe=probe)
     try:
         return _run(path, out_dir, config, grid, record, runner, progress, site_probability)
     except BaseException as exc:

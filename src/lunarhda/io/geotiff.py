@@ -181,8 +181,9 @@ def read_dem_file(path: str, cell_size_m: float | None = None, *, max_cells: int
         info = declared
     unit = info.unit_m if info is not None else 1.0
     z_unit_m = resolve_z_unit(path, info, unit_text, z_unit, source)
-    z = data.filled(np.nan) * scale + offset
-    z = np.where(np.isfinite(z), z * z_unit_m, np.nan)
+    with np.errstate(over="ignore"):     # a value its scale overflows is unknown
+        z = data.filled(np.nan) * scale + offset
+        z = np.where(np.isfinite(z), z * z_unit_m, np.nan)
     source["z_unit_m"] = z_unit_m
     if info is None:
         source["units"] = "metres (no CRS in the file: assumed; declare one with --crs)"
