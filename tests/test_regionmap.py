@@ -459,18 +459,40 @@ def test_a_local_cluster_that_fails_to_start_leaves_nothing(dtm, tmp_path, monke
     assert not (tmp_path / "out").exists()
 
 
-def test_a_truncated_dtm_is_one_line_and_leaves_nothing(tmp_path):
-    # the header is intact (size, CRS, transform pass the checks); the tiles' data are cut off,
-    # which only the first read finds
+def _truncated_dtm(tmp_path):
+    """A DTM whose header is intact (size, CRS, transform pass the checks) and whose
+    tiles' data are cut off, which only the first read finds."""
     from lunarhda.synthdtm import SyntheticDtmConfig, write_synthetic_dtm
 
     full = tmp_path / "full.tif"
     write_synthetic_dtm(str(full), SyntheticDtmConfig(shape=(512, 512), seed=3))
     cut = tmp_path / "cut.tif"
     cut.write_bytes(full.read_bytes()[:5000])
+    return cut
+
+
+def test_a_truncated_dtm_is_one_line_and_leaves_nothing(tmp_path):
+    cut = _truncated_dtm(tmp_path)
     with pytest.raises(InputError, match=r"cut.tif: cannot read rows .* \(truncated or corrupt"):
         map_region(cut, tmp_path / "out", RegionMapConfig(tile=128), workers=0, progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_bad_input_found_while_the_local_cluster_starts_leaves_no_process(tmp_path, capfd):
+    # the LocalCluster starts in a thread while this process scans the first tiles: a
+    # truncated DTM found there must take down every process the start makes (it may
+    # still be spawning workers), quietly, and write nothing
+    from lunarhda.cluster import child_processes
+
+    path = _truncated_dtm(tmp_path)
+    before = child_processes()
+    with pytest.raises(InputError, match="cannot read rows"):
+        map_region(path, tmp_path / "out", RegionMapConfig(tile=32), workers=2, progress=False)
+    assert not (tmp_path / "out").exists()
+    time.sleep(3.0)                      # a worker spawned late would be up by now
+    assert not child_processes() - before
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "distributed" not in err, err
 
 
 def test_real_lola_tile_on_the_command_line(tmp_path, capsys):

@@ -76,9 +76,8 @@ stays in the worker's copy.
 
 Execution: ``workers=0`` runs the tasks one after the other in this process (one thread:
 for small maps, debugging and tests); otherwise a Dask ``LocalCluster`` (one
-single-threaded worker per core by default; it starts in a thread as soon as the
-arguments are checked, while the input is opened and checked and the first tiles are
-scanned here, and a bad input kills it) or ``scheduler="tcp://host:port"``. Workers
+single-threaded worker per core by default; it starts in a thread once the input is
+checked, while the first tiles are scanned here) or ``scheduler="tcp://host:port"``. Workers
 read the DTM and write the parts and rasters themselves (tiles are not shipped through
 the scheduler), so an external cluster's workers must see the same paths: this is
 checked before anything is written. Dask starts worker processes with ``spawn``: a
@@ -1238,18 +1237,26 @@ class _Runner:
             for fut in futs:
                 fut.cancel()
 
-    def close(self):
-        """Stop the cluster (idempotent)."""
+    def close(self, interrupted: bool = False):
+        """Stop the cluster (idempotent).
+
+        While it is still starting: on Ctrl-C (``interrupted``) kill the processes it has
+        started, at once, and leave the thread (a daemon) to fail; on any other error
+        (a bad tile found by the scan) wait for the start to end and close what it made:
+        killed mid-way, the start may still spawn a worker, which would outlive us and
+        log heartbeat errors.
+        """
         if self._thread is not None and self._thread.is_alive():
-            # interrupted while the cluster starts (Ctrl-C): kill the processes it has
-            # started, at once, and leave the thread (a daemon) to fail
             from .cluster import child_processes, kill_processes, quiet_dask
 
             quiet_dask()
-            kill_processes(child_processes() - self._before)
-            self._thread.join(timeout=0.5)
+            if interrupted:
+                kill_processes(child_processes() - self._before)
+                self._thread.join(timeout=0.5)
+                self._thread = None
+                return
+            self._thread.join()
             self._thread = None
-            return
         self.client = None
         self._stack.close()
 
@@ -1495,21 +1502,6 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     out_dir = os.path.abspath(os.fspath(out_dir))
     parent = os.path.dirname(out_dir)
     positive("timeout_s", timeout_s)
-    probe = (os.path.abspath(os.fspath(path)), parent)
-    # a LocalCluster's processes take seconds to start: they start now, while the input
-    # is checked (a bad input then kills them); an external scheduler is connected to
-    # once the input is known to be good
-    runner = _Runner(workers, None, timeout_s, probe=probe) if scheduler is None else None
-    try:
-        return _map_region(path, out_dir, parent, config, workers, scheduler, resume, progress,
-                           site_probability, timeout_s, probe, runner)
-    finally:
-        if runner is not None:
-            runner.close()
-
-
-def _map_region(path, out_dir, parent, config, workers, scheduler, resume, progress,
-                site_probability, timeout_s, probe, runner) -> RegionMapResult:
     grid, finger = _open_input(path, config)
     record = {"version": _PART_VERSION, "input": finger, "config": config.to_record()}
     state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
@@ -1526,11 +1518,13 @@ def _map_region(path, out_dir, parent, config, workers, scheduler, resume, progr
     if grid.crs_wkt is None:
         sys.stderr.write(f"lunarhda map: warning: {path} has no CRS; outputs will have none and "
                          "cell sizes are taken as metres\n")
-    if runner is None:
-        runner = _Runner(workers, scheduler, timeout_s, probe=probe)
+    runner = _Runner(workers, scheduler, timeout_s,
+                     probe=(os.path.abspath(os.fspath(path)), parent))
+    interrupted = False
     try:
         return _run(path, out_dir, config, grid, record, runner, progress, site_probability)
     except BaseException as exc:
+        interrupted = isinstance(exc, KeyboardInterrupt)
         # a new run that stops on a bad input (a truncated DTM found by a read) or on a
         # LocalCluster that failed to start leaves no trace; an interrupted one keeps its
         # parts for --resume
@@ -1540,7 +1534,7 @@ def _map_region(path, out_dir, parent, config, workers, scheduler, resume, progr
                 os.rmdir(out_dir)
         raise
     finally:
-        runner.close()
+        runner.close(interrupted=interrupted)
         while _OPEN:
             _OPEN.popitem()[1].close()
 
