@@ -368,6 +368,14 @@ def test_bad_inputs_are_refused_before_anything_is_written(tmp_path, dtm):
             RegionMapConfig(**kw)
 
 
+def test_an_absurd_worker_count_is_refused_before_anything_starts(dtm, tmp_path):
+    # 1000 LocalCluster processes on a 2-core machine thrash it until the kernel kills
+    # the run: refused at once (4 per core at most), nothing written
+    with pytest.raises(ValueError, match=r"workers must be at most \d+ .* got 100000"):
+        map_region(dtm, tmp_path / "out", RegionMapConfig(), workers=100_000, progress=False)
+    assert not (tmp_path / "out").exists()
+
+
 def test_resume_refuses_other_parameters(dtm, tmp_path):
     out = tmp_path / "out"
     cfg = RegionMapConfig(tile=64, sites=2)

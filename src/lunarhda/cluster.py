@@ -78,6 +78,17 @@ def quiet_dask():
         logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
+def local_workers(n) -> int:
+    """Worker processes for a LocalCluster on this machine: 1 to 4 per core (each is a
+    process of a few hundred MB; more only thrash). Raises ValueError naming the value."""
+    n = positive_int("workers", n, 1)
+    cap = 4 * (os.cpu_count() or 1)
+    if n > cap:
+        raise ValueError(f"workers must be at most {cap} on this machine ({os.cpu_count()} cores, "
+                         f"4 worker processes per core), got {n}")
+    return n
+
+
 @contextlib.contextmanager
 def dask_client(*, workers: int | None = None, scheduler: str | None = None, timeout_s: float = 10.0):
     """A ``distributed.Client`` on a new LocalCluster or on ``scheduler`` (see module doc).
@@ -112,7 +123,7 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
                                   **_QUIET_WORKERS}):
                 # no dashboard; the scheduler's small HTTP server (health routes) on a free
                 # port, so that another cluster on this machine (port 8787) is not an issue
-                cluster = LocalCluster(n_workers=positive_int("workers", n, 1), threads_per_worker=1,
+                cluster = LocalCluster(n_workers=local_workers(n), threads_per_worker=1,
                                        processes=True, dashboard_address=":0",
                                        scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR)
             client = Client(cluster)

@@ -1484,6 +1484,10 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         raise TypeError(f"config must be a RegionMapConfig, got {type(config).__name__}")
     if workers is not None and scheduler is None:
         positive_int("workers", workers, 0)
+        if workers:
+            from .cluster import local_workers
+
+            local_workers(workers)
     if site_probability is not None:
         if not callable(site_probability):
             raise TypeError("site_probability must be callable: f(site, patch) -> float")
