@@ -1,6 +1,7 @@
 """Readers and writers against files of known content."""
 import json
 import os
+import time
 
 import numpy as np
 import pytest
@@ -120,3 +121,46 @@ def test_output_dir_is_all_or_nothing(tmp_path):
     with OutputDir(out) as st:
         write_json(st.file("a.json"), {"a": 1})
     assert json.loads((out / "a.json").read_text()) == {"a": 1}
+
+
+def test_flush_behind_hands_the_file_to_the_disk_and_leaves_it_intact(tmp_path, monkeypatch):
+    """``flush_behind`` advises DONTNEED on the very file being written, while it is being
+    written and once at the end, changes none of its bytes and leaves no thread or fd."""
+    import threading
+
+    from lunarhda.io import flush_behind
+
+    path = tmp_path / "big.bin"
+    path.write_bytes(b"")
+    ino = os.stat(path).st_ino
+    calls = []
+    real = os.posix_fadvise
+
+    def spy(fd, offset, length, advice):
+        calls.append((os.fstat(fd).st_ino, offset, length, advice))
+        return real(fd, offset, length, advice)
+
+    monkeypatch.setattr(os, "posix_fadvise", spy)
+    data = np.random.default_rng(3).integers(0, 255, 8 << 20, dtype=np.uint8).tobytes()
+    fds = len(os.listdir("/proc/self/fd"))
+    with flush_behind(path, every_s=0.01), open(path, "ab") as fh:
+        for k in range(0, len(data), 1 << 20):
+            fh.write(data[k:k + (1 << 20)])
+            fh.flush()
+            time.sleep(0.02)
+    assert path.read_bytes() == data
+    assert len(calls) >= 2                                  # periodic calls and the final one
+    assert set(calls) == {(ino, 0, 0, os.POSIX_FADV_DONTNEED)}
+    assert not [t for t in threading.enumerate() if t.name == "lunarhda-flush-behind"]
+    assert len(os.listdir("/proc/self/fd")) == fds
+    # an error inside still stops the thread and closes the fd; the error is not hidden
+    with pytest.raises(RuntimeError, match="boom"):
+        with flush_behind(path, every_s=0.01):
+            raise RuntimeError("boom")
+    assert not [t for t in threading.enumerate() if t.name == "lunarhda-flush-behind"]
+    assert len(os.listdir("/proc/self/fd")) == fds
+    # a platform without posix_fadvise: a plain context, the file untouched
+    monkeypatch.delattr(os, "posix_fadvise")
+    with flush_behind(path):
+        pass
+    assert path.read_bytes() == data

@@ -686,3 +686,39 @@ def test_fractal_noise_is_a_function_of_map_coordinates():
     np.testing.assert_array_equal(fbm(5, 3, 4, 6, 0.5, 7, 4.0, 3, 0.8), whole[5:9, 3:9])
     assert np.abs(whole).max() < 2.0 and whole.std() > 0.05
     assert not np.array_equal(fbm(0, 0, 12, 10, 0.5, 8, 4.0, 3, 0.8), whole)
+
+
+def test_a_part_reads_as_np_load_reads_it(tmp_path):
+    """Parts are read by mapping each ``.npy`` member where it lies in the zip (no CRC
+    pass): every kind of array a part holds reads back equal to ``np.load``'s, big ones
+    (mapped) and small ones (copied), 0-d, bool, Fortran order, a zip64 member; a
+    compressed member falls back to a plain read; the arrays outlive the file."""
+    from lunarhda import regionmap as rm
+
+    rng = np.random.default_rng(5)
+    arrays = {
+        "big_f64": rng.normal(size=(300, 257)),                  # > 64 KiB: mapped
+        "big_u32": rng.integers(0, 2 ** 32, (129, 131), dtype=np.uint32),
+        "small_u8": rng.integers(0, 255, (7, 5), dtype=np.uint8),
+        "flags": rng.random((40, 3)) > 0.5,
+        "fortran": np.asfortranarray(rng.normal(size=(90, 110))),
+        "scalar_f": np.array(2.5), "scalar_i": np.array(-7, dtype=np.int64),
+        "empty": np.zeros((0, 4)),
+    }
+    path = str(tmp_path / "p.npz")
+    rm._save(path, **arrays)
+    with np.load(path) as ref, rm._Part(path) as p:
+        for k, a in arrays.items():
+            got = p[k]
+            assert type(got) is np.ndarray and got.dtype == a.dtype and got.shape == a.shape, k
+            np.testing.assert_array_equal(got, ref[k], err_msg=k)
+            np.testing.assert_array_equal(got, a, err_msg=k)
+        kept = p["big_f64"]
+        with pytest.raises(KeyError):
+            p["absent"]
+    os.remove(path)
+    np.testing.assert_array_equal(kept, arrays["big_f64"])      # the mapping outlives the file
+    comp = str(tmp_path / "c.npz")
+    np.savez_compressed(comp, z=arrays["big_f64"])
+    with rm._Part(comp) as p:
+        np.testing.assert_array_equal(p["z"], arrays["big_f64"])

@@ -91,9 +91,11 @@ import json
 import math
 import os
 import shutil
+import struct
 import sys
 import threading
 import time
+import zipfile
 from dataclasses import dataclass, field, replace
 from typing import Callable, Protocol
 
@@ -104,7 +106,9 @@ from .core import distance as _dist
 from .designation import eligible_mask
 from .hazards import (distance_cost, get_strategy, hazard_classes, integrated_cost,
                       terrain_cost, weights_from_totals)
-from .io import InputError, atomic_output, check_file, nan_to_none, write_json, write_text
+from .io import (InputError, atomic_output, check_file, flush_behind, nan_to_none, write_json,
+                 write_text)
+from .io.geotiff import heights_m, resolve_z_unit
 from .margins import MarginPolicy
 from .pipeline import HdaConfig
 from .planes import MapFrame, PlaneFitConfig, fit_planes, frame_window, midrange_m, tile_margin
@@ -504,16 +508,7 @@ def _read_raw(ctx: _Context, src, r0: int, r1: int, c0: int, c1: int):
 def _to_metres(g: _Grid, data: np.ndarray, valid) -> np.ndarray:
     """Heights in metres, NaN = unknown, of the file's values: the very values
     ``io.read_dem`` gives (nodata masked, the band's scale and offset, its unit)."""
-    z = np.array(data, dtype=np.float64, order="C")
-    if valid is not None:
-        z[~valid] = np.nan
-    with np.errstate(over="ignore"):     # a value its scale overflows is unknown
-        z *= g.scale
-        z += g.offset
-        bad = ~np.isfinite(z)
-        z *= g.z_unit_m
-    z[bad] = np.nan
-    return z
+    return heights_m(data, valid, g.scale, g.offset, g.z_unit_m)
 
 
 def _read(ctx: _Context, src, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
@@ -522,8 +517,57 @@ def _read(ctx: _Context, src, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
 
 
 def _save(path: str, **arrays):
+    """A part: ``np.savez``'s uncompressed zip of ``.npy`` members, written atomically."""
     with atomic_output(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
+
+
+class _Part:
+    """A part's arrays, each mapped read-only from the file: ``with _Part(path) as p: p[k]``.
+
+    ``np.load`` reads an ``.npz`` member through ``zipfile``, which copies it and computes
+    its CRC-32: 11 % of the write pass's CPU at 16 384^2 (perf), where every raster reads
+    gigabytes of parts. ``np.savez`` stores members uncompressed, so each one is an
+    ``.npy`` file at a known place in the zip, and NumPy maps it where it lies. The CRC
+    guarded against a corrupt part; parts are this run's own files, renamed into place
+    when complete, so what is lost is a check against the disk itself. The arrays stay
+    valid after the ``with`` (a mapping outlives its file's closing, and its removal).
+    """
+
+    def __init__(self, path: str):
+        self.path = path
+        self._zip = zipfile.ZipFile(path)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._zip.close()
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        info = self._zip.getinfo(key + ".npy")
+        if info.compress_type != zipfile.ZIP_STORED:    # not written by _save: read it plainly
+            with self._zip.open(info) as fh:
+                return np.lib.format.read_array(fh)
+        fh = self._zip.fp
+        fh.seek(info.header_offset)
+        head = fh.read(30)                              # the member's local file header
+        if head[:4] != b"PK\x03\x04":
+            raise zipfile.BadZipFile(f"{self.path}: member {key!r} has no local header")
+        name_len, extra_len = struct.unpack("<HH", head[26:30])
+        fh.seek(info.header_offset + 30 + name_len + extra_len)
+        version = np.lib.format.read_magic(fh)
+        shape, fortran, dtype = (np.lib.format.read_array_header_1_0(fh) if version == (1, 0)
+                                 else np.lib.format.read_array_header_2_0(fh))
+        if dtype.hasobject:
+            raise zipfile.BadZipFile(f"{self.path}: member {key!r} holds Python objects")
+        n = math.prod(shape)
+        if n * dtype.itemsize < 2 ** 16:                # small: a copy costs less than a map
+            a = np.frombuffer(fh.read(n * dtype.itemsize), dtype=dtype, count=n)
+            return a.reshape(shape, order="F" if fortran else "C")
+        # a plain ndarray over the mapping (a memmap subclass would leak into results)
+        return np.memmap(self.path, dtype=dtype, mode="r", offset=fh.tell(), shape=shape,
+                         order="F" if fortran else "C").view(np.ndarray)
 
 
 def _part(ctx: _Context, kind: str, *idx: int) -> str:
@@ -684,7 +728,7 @@ def _distance_task(ctx: _Context, i: int, up_r, down_r, up_s, down_s) -> dict:
     cls = np.empty((r1 - r0, g.cols), np.uint8)
     for j in range(g.n_tile_cols):
         c0, c1 = g.bounds(i, j)[2:]
-        with np.load(_part(ctx, "planes", i, j)) as p:
+        with _Part(_part(ctx, "planes", i, j)) as p:
             cls[:, c0:c1] = p["classes"]
     border = _border(g, r0, r1, 0, g.cols)
     s = g.cell_size_m
@@ -713,7 +757,7 @@ def _distances(ctx: _Context, i: int, j: int, which: str = "rs") -> tuple:
     """Distances (m) to the nearest rock (``"r"``) and / or slant (``"s"``) on tile
     (i, j), from pass 2's part, in the order of ``which``."""
     s = ctx.grid.cell_size_m
-    with np.load(_part(ctx, "distance", i)) as p:
+    with _Part(_part(ctx, "distance", i)) as p:
         return tuple(np.sqrt(p[f"d{k}_{j}"].astype(np.float64)) * s for k in which)
 
 
@@ -747,7 +791,7 @@ def _tile_maps(ctx: _Context, gl: _Globals, i: int, j: int, names) -> dict:
                             "eligible", "cost_integrated") for n in names)
     p = {}
     if need_planes:
-        with np.load(_part(ctx, "planes", i, j)) as f:
+        with _Part(_part(ctx, "planes", i, j)) as f:
             for k in ("slope_deg", "roughness_m", "cost_terrain", "classes"):
                 if k == "classes" or k in names or (k == "cost_terrain" and "cost_integrated" in names):
                     p[k] = f[k]
@@ -860,7 +904,8 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
             if comp in ("zstd", "deflate"):
                 opts["level"] = 1
             staging = os.path.join(ctx.parts, f".{name}.staging.tif")
-            with atomic_output(os.path.join(ctx.out_dir, f"{name}.tif")) as tmp:
+            # the COG is not read again: its pages go to disk as they are written
+            with atomic_output(os.path.join(ctx.out_dir, f"{name}.tif")) as tmp, flush_behind(tmp):
                 rio_copy(staging, tmp, driver="COG", blocksize=512, bigtiff="IF_SAFER", **opts)
             os.remove(staging)
     return {n: {k: (v if math.isfinite(v) else None) for k, v in st.items()}
@@ -884,7 +929,7 @@ def _tile_candidates(ctx: _Context, i: int, j: int, integrated: np.ndarray, star
     """
     g = ctx.grid
     r0, r1, c0, c1 = g.bounds(i, j)
-    with np.load(_part(ctx, "planes", i, j)) as p:
+    with _Part(_part(ctx, "planes", i, j)) as p:
         ok = (p["classes"] & _ELIGIBLE) > 0
     rr, cc = np.nonzero(ok)
     cost = integrated[rr, cc].astype(np.float64)
@@ -927,7 +972,7 @@ def _rank_sites(ctx: _Context, gl: _Globals) -> list[tuple[float, int]]:
     """Greedy non-maximum suppression over the region (module docstring, pass 5)."""
     g = ctx.grid
     streams = []
-    with np.load(os.path.join(ctx.parts, "candidates.npz")) as p:
+    with _Part(os.path.join(ctx.parts, "candidates.npz")) as p:
         for i, j in g.tiles():
             n = int(p[f"n_{i}_{j}"])
             if n:
@@ -1030,12 +1075,12 @@ def _quicklook(ctx: _Context, sites: list[Site], out_dir: str, title: str):
     pc = _preview_index(0, g.cols, ctx.preview_step)
     z = np.full((pr.size, pc.size), np.nan)
     cost = np.full_like(z, np.nan)
-    with np.load(os.path.join(ctx.parts, "candidates.npz")) as cand:
+    with _Part(os.path.join(ctx.parts, "candidates.npz")) as cand:
         for i, j in g.tiles():
             r0, r1, c0, c1 = g.bounds(i, j)
             rs = np.searchsorted(pr, [r0, r1])
             cs = np.searchsorted(pc, [c0, c1])
-            with np.load(_part(ctx, "scan", i, j)) as p:
+            with _Part(_part(ctx, "scan", i, j)) as p:
                 z[rs[0]:rs[1], cs[0]:cs[1]] = p["preview"]
             cost[rs[0]:rs[1], cs[0]:cs[1]] = cand[f"preview_{i}_{j}"]
     a, _, c, _, e, f = g.transform
@@ -1345,7 +1390,6 @@ def _open_input(path, config: RegionMapConfig) -> tuple[_Grid, dict]:
     from rasterio.errors import NotGeoreferencedWarning
 
     from .io.crs import crs_info
-    from .io.geotiff import resolve_z_unit
 
     path = check_file(path)
     try:
@@ -1525,8 +1569,15 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     runner = _Runner(workers, scheduler, timeout_s,
                      probe=(os.path.abspath(os.fspath(path)), parent))
     interrupted = False
+    remover = None
     try:
-        return _run(path, out_dir, config, grid, record, runner, progress, site_probability)
+        result = _run(path, out_dir, config, grid, record, runner, progress, site_probability)
+        if not config.keep_parts:
+            # gigabytes of parts are removed while the cluster shuts down (1 s each at 8192^2)
+            remover = threading.Thread(target=shutil.rmtree, args=(os.path.join(out_dir, "parts"),),
+                                       kwargs={"ignore_errors": True}, name="lunarhda-parts-rm")
+            remover.start()
+        return result
     except BaseException as exc:
         interrupted = isinstance(exc, KeyboardInterrupt)
         # a new run that stops on a bad input (a truncated DTM found by a read) or on a
@@ -1541,6 +1592,8 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         runner.close(interrupted=interrupted)
         while _OPEN:
             _OPEN.popitem()[1].close()
+        if remover is not None:
+            remover.join()
 
 
 def _run(path, out_dir, config, grid, record, runner, progress, site_probability) -> RegionMapResult:
@@ -1578,7 +1631,7 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
                               per_task)
     lo, hi, n_known = math.inf, -math.inf, 0
     for it in tiles:
-        with np.load(_part(base, "scan", *it)) as p:
+        with _Part(_part(base, "scan", *it)) as p:
             n_known += int(p["n_known"])
             if int(p["n_known"]):
                 lo, hi = min(lo, float(p["z_min"])), max(hi, float(p["z_max"]))
@@ -1604,7 +1657,7 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     task_s, fitted, tile_ns = [], 0, []
     for i, j in tiles:
         c0, c1 = grid.bounds(i, j)[2:]
-        with np.load(_part(ctx, "planes", i, j)) as p:
+        with _Part(_part(ctx, "planes", i, j)) as p:
             for k, name in (("fr", "first_rock"), ("lr", "last_rock"), ("fs", "first_slant"),
                             ("ls", "last_slant")):
                 F[k][i, c0:c1] = p[name]
@@ -1623,7 +1676,7 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     runner.run(_distance_task, ctx_f, items, lambda it, r: bar.step("distance", "bands"))
     sums = {k: np.zeros((len(bands), grid.n_tile_cols)) for k in ("r", "s", "max_r", "max_s")}
     for i in bands:
-        with np.load(_part(ctx, "distance", i)) as p:
+        with _Part(_part(ctx, "distance", i)) as p:
             for k in sums:
                 sums[k][i] = p[f"sum_{k}"]
     timings["distance"] = time.perf_counter() - t0
@@ -1637,7 +1690,7 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
         runner.run(_linear_sums_task, ctx_f, [(i, d_max_r, d_max_s) for (i,) in todo],
                    lambda it, r: bar.step("reduce", "bands"))
         for i in bands:
-            with np.load(_part(ctx, "linear", i)) as p:
+            with _Part(_part(ctx, "linear", i)) as p:
                 sums["r"][i], sums["s"][i] = p["sum_r"], p["sum_s"]
     else:
         bar.add("reduce", 1, 1)
@@ -1705,8 +1758,6 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
     })
     write_json(os.path.join(out_dir, "regionmap.json"), nan_to_none(rec))
-    if not config.keep_parts:
-        shutil.rmtree(parts, ignore_errors=True)
     return RegionMapResult(out_dir, status, tuple(sites), weights, (grid.rows, grid.cols),
                            grid.cell_size_m, files, computed, len(tiles) - computed, timings, rec)
 

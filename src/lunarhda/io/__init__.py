@@ -18,12 +18,13 @@ from .errors import InputError, MissingExtraError, ResourceError, check_file, re
 from .geotiff import write_geotiff
 from .pointcloud import FRAMES, PointCloud
 from .registry import FORMATS, Format, format_for, read
-from .writers import OutputDir, atomic_output, json_default, nan_to_none, write_json, write_npy, write_text
+from .writers import (OutputDir, atomic_output, flush_behind, json_default, nan_to_none, write_json,
+                      write_npy, write_text)
 
 __all__ = ["read", "read_points", "read_dem", "FORMATS", "Format", "format_for", "PointCloud", "FRAMES",
            "CrsInfo", "crs_info", "InputError", "ResourceError", "MissingExtraError", "require",
-           "check_file", "atomic_output", "write_text", "write_json", "write_npy", "write_geotiff",
-           "json_default", "nan_to_none", "OutputDir"]
+           "check_file", "atomic_output", "flush_behind", "write_text", "write_json", "write_npy",
+           "write_geotiff", "json_default", "nan_to_none", "OutputDir"]
 
 
 def read_points(path, **options) -> PointCloud:

@@ -22,7 +22,8 @@ from .errors import InputError, ResourceError
 from .points import read_npy_array
 from .writers import atomic_output
 
-__all__ = ["read_dem_file", "write_geotiff", "Z_UNITS", "z_unit_factor", "resolve_z_unit"]
+__all__ = ["read_dem_file", "write_geotiff", "Z_UNITS", "z_unit_factor", "resolve_z_unit",
+           "heights_m"]
 
 #: band unit strings we understand, metres per unit
 Z_UNITS = {"m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters": 1.0,
@@ -69,6 +70,42 @@ def _z_unit_choice(path, info, band_unit, declared, source) -> float:
             f"{path}: elevations are taken to be in {info.unit_name} like x and y (no band unit and no "
             "vertical CRS say otherwise); if they are metres, pass --z-unit m")
     return info.unit_m
+
+
+def heights_m(values: np.ndarray, valid: np.ndarray | None, scale: float, offset: float,
+              z_unit_m: float) -> np.ndarray:
+    """Heights in metres of a band's stored values: ``(value * scale + offset) * z_unit_m``,
+    NaN where the value is not valid or the result is not finite.
+
+    The one conversion of ``read_dem`` and of ``lunarhda map``'s tiles.
+
+    Parameters
+    ----------
+    values : (R, C) array, the file's dtype
+        As stored in the file.
+    valid : (R, C) bool array or None
+        False where the band's mask says "no data"; None: every value is valid.
+    scale, offset : float
+        The band's scale and offset (GDAL's ``scale`` / ``offset``).
+    z_unit_m : float
+        Metres per unit of the scaled value.
+
+    Returns
+    -------
+    (R, C) float64 array, m
+        A new C-ordered array. A value its scale overflows is unknown (NaN), as is NaN
+        or infinity in a float band that declares no nodata.
+    """
+    z = np.array(values, dtype=np.float64, order="C")
+    if valid is not None:
+        z[~valid] = np.nan
+    with np.errstate(over="ignore", invalid="ignore"):
+        z *= scale
+        z += offset
+        bad = ~np.isfinite(z)
+        z *= z_unit_m
+    z[bad] = np.nan
+    return z
 
 
 def _npy_dem(path: str, cell_size_m, crs, z_unit):
@@ -155,7 +192,8 @@ def read_dem_file(path: str, cell_size_m: float | None = None, *, max_cells: int
                     raise ResourceError(f"{path}: {src.width} x {src.height} = {cells:,} cells exceed the "
                                         f"limit of {max_cells:,} (--max-cells); crop the DEM or use "
                                         "`lunarhda map` for large DTMs")
-                data = src.read(b, masked=True).astype(np.float64)
+                masked = src.read(b, masked=True)
+                data, valid = masked.data, ~np.ma.getmaskarray(masked)
                 scale = src.scales[b - 1] if src.scales else 1.0
                 offset = src.offsets[b - 1] if src.offsets else 0.0
                 unit_text = (src.units[b - 1] or "") if src.units else ""
@@ -181,9 +219,7 @@ def read_dem_file(path: str, cell_size_m: float | None = None, *, max_cells: int
         info = declared
     unit = info.unit_m if info is not None else 1.0
     z_unit_m = resolve_z_unit(path, info, unit_text, z_unit, source)
-    with np.errstate(over="ignore"):     # a value its scale overflows is unknown
-        z = data.filled(np.nan) * scale + offset
-        z = np.where(np.isfinite(z), z * z_unit_m, np.nan)
+    z = heights_m(data, valid, scale, offset, z_unit_m)
     source["z_unit_m"] = z_unit_m
     if info is None:
         source["units"] = "metres (no CRS in the file: assumed; declare one with --crs)"

@@ -8,6 +8,8 @@
   It refuses an ``out`` that overlaps an input, or that holds anything but an earlier
   lunarhda result, and it locks ``out`` against a concurrent run. On every failure path
   the stage and the lock file are removed.
+* ``flush_behind(path)``: while a big file is being written, hand its pages to the disk
+  as they are written and drop them from the page cache once they are clean.
 """
 from __future__ import annotations
 
@@ -19,14 +21,15 @@ import json
 import os
 import shutil
 import tempfile
+import threading
 import time
 
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ["atomic_output", "write_text", "write_json", "write_npy", "OutputDir", "json_default",
-           "nan_to_none"]
+__all__ = ["atomic_output", "flush_behind", "write_text", "write_json", "write_npy", "OutputDir",
+           "json_default", "nan_to_none"]
 
 
 def _umask() -> int:
@@ -61,6 +64,45 @@ def atomic_output(path):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def flush_behind(path, every_s: float = 0.2):
+    """Write-behind for one big output file being written at ``path`` (by this process or a
+    library it calls, such as GDAL): every ``every_s`` seconds, and once at the end, the
+    kernel is told its written pages are not needed again (``POSIX_FADV_DONTNEED``).
+
+    Linux then starts writing the dirty pages out without waiting for them and drops the
+    pages already clean. Why: a process writing gigabytes through the page cache
+    otherwise lets its dirty pages pile up to the kernel's background limit, and then
+    waits, with every other writer, while gigabytes are flushed at once (measured: a
+    16 384^2 map's write pass with two workers spent a fifth of a core in I/O wait, and
+    its staging copies, deleted right after use, were written to disk too). The file's
+    contents are untouched; this is a hint, so where the platform has no
+    ``posix_fadvise`` it does nothing. Do not use it on a file that is read back soon.
+    """
+    advise = getattr(os, "posix_fadvise", None)
+    if advise is None:
+        yield
+        return
+    fd = os.open(os.fspath(path), os.O_RDONLY)
+    stop = threading.Event()
+
+    def loop():
+        while not stop.wait(every_s):
+            advise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+
+    t = threading.Thread(target=loop, name="lunarhda-flush-behind", daemon=True)
+    t.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        t.join()
+        try:
+            advise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        finally:
+            os.close(fd)
 
 
 def write_text(path, text: str):
