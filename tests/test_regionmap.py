@@ -244,17 +244,28 @@ def reference_run(dtm, tmp_path_factory):
     return cfg, _digest(out)
 
 
-def test_same_files_with_one_worker_and_an_external_scheduler(dtm, tmp_path, reference_run):
+def test_same_files_with_one_worker_and_an_external_scheduler(dtm, tmp_path, reference_run, capfd):
     from dask.distributed import LocalCluster
 
+    from lunarhda.cluster import MALLOC_ENV
+
     cfg, ref = reference_run
+    before = {k: os.environ.get(k) for k in MALLOC_ENV}
     map_region(dtm, tmp_path / "w1", cfg, workers=1, progress=False)
     assert _digest(tmp_path / "w1") == ref
+    # our LocalCluster's workers run with our malloc settings (the probe compares them),
+    # and this process's environment is as it was
+    assert "MALLOC" not in capfd.readouterr().err
+    assert {k: os.environ.get(k) for k in MALLOC_ENV} == before
+    # a cluster started with Dask's defaults (MALLOC_TRIM_THRESHOLD_=65536) is named
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                       silence_logs=logging.ERROR) as cluster:
         map_region(dtm, tmp_path / "ext", cfg, scheduler=cluster.scheduler_address,
                    progress=False)
     assert _digest(tmp_path / "ext") == ref
+    err = capfd.readouterr().err
+    assert "2 Dask worker(s) run with MALLOC_TRIM_THRESHOLD_=65536" in err and "about 2x slower" in err
+    assert all(f"{k}={v}" in err for k, v in MALLOC_ENV.items())
 
 
 def test_resume_after_sigkill_gives_the_same_files(dtm, tmp_path, reference_run):
@@ -446,6 +457,43 @@ def test_an_unpicklable_site_probability_is_refused_before_dask_starts(dtm, tmp_
         map_region(dtm, tmp_path / "out", RegionMapConfig(tile=64, sites=1), workers=1,
                    progress=False, site_probability=Locked())
     assert not (tmp_path / "out").exists()
+
+
+_FAULTS = r"""
+import ctypes, resource
+libc = ctypes.CDLL("libc.so.6")
+libc.malloc.restype = ctypes.c_void_p
+libc.free.argtypes = [ctypes.c_void_p]
+libc.memset.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_size_t]
+n = 9 << 20                     # a 1024^2 tile's float64 array, as numba allocates it
+p = libc.malloc(n); libc.memset(p, 1, n); libc.free(p)
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    p = libc.malloc(n); libc.memset(p, 1, n); libc.free(p)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc settings")
+def test_worker_malloc_settings_reuse_freed_memory():
+    # what cluster.MALLOC_ENV is for, counted by the kernel: 20 tasks' worth of a tile-sized
+    # array, each freed before the next. Under Dask's default environment every one is a
+    # fresh mapping whose 2304 pages fault on first touch; in our workers' environment the
+    # freed memory is reused and hardly a page faults
+    from lunarhda.cluster import MALLOC_ENV, worker_environ
+
+    base = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+
+    def faults(extra):
+        out = subprocess.run([sys.executable, "-c", _FAULTS], env={**base, **extra},
+                             capture_output=True, text=True, check=True)
+        return int(out.stdout)
+
+    dask_default = faults({"MALLOC_TRIM_THRESHOLD_": "65536"})
+    ours = faults(worker_environ())
+    assert dask_default >= 20 * 2000, dask_default
+    assert ours < 200, ours
+    assert {k: worker_environ()[k] for k in MALLOC_ENV} == MALLOC_ENV
 
 
 def test_a_local_cluster_that_fails_to_start_leaves_nothing(dtm, tmp_path, monkeypatch):
@@ -654,6 +702,27 @@ def test_distance_bands_with_carries_equal_the_whole_transform(seed):
                 down[c] = below[0] + 1 if below.size else 0
             np.testing.assert_array_equal(
                 squared_distance_strip(m[r0:r1], up, down, big_distance(23, 17)), whole[r0:r1])
+
+
+@pytest.mark.kernels
+@pytest.mark.parametrize("shape, p", [((1, 1), 0.5), ((1, 7), 0.3), ((9, 1), 0.3), ((5, 12), 0.0),
+                                      ((23, 17), 0.05), ((40, 301), 0.002)])
+def test_the_memory_order_column_pass_equals_the_column_by_column_reference(shape, p):
+    # the kernel sweeps rows over chunks of columns; the reference sweeps each column in
+    # turn (the textbook order). Random targets and carries (nearest target above and below
+    # the strip, 0 = none), fewer columns than chunks, no target at all: the same bits
+    from lunarhda.core.distance import (_squared_distance_strip_by_column, big_distance,
+                                        squared_distance_strip)
+
+    rng = np.random.default_rng(shape[0] * 1000 + shape[1])
+    rows, cols = shape
+    for _ in range(5):
+        m = rng.random(shape) < p
+        up = rng.integers(1, 6, cols) * (rng.random(cols) < 0.5)
+        down = rng.integers(1, 6, cols) * (rng.random(cols) < 0.5)
+        big = big_distance(rows + 12, cols)
+        got = squared_distance_strip(m, up, down, big)
+        np.testing.assert_array_equal(got, _squared_distance_strip_by_column(m, up, down, big))
 
 
 @pytest.mark.kernels

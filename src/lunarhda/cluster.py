@@ -21,7 +21,7 @@ from urllib.parse import urlparse
 from ._validate import positive, positive_int
 from .io.errors import InputError, require
 
-__all__ = ["probe_scheduler", "dask_client", "quiet_dask", "worker_environ", "child_processes",
+__all__ = ["probe_scheduler", "dask_client", "quiet_dask", "worker_environ", "MALLOC_ENV", "child_processes",
            "kill_processes"]
 
 _HANDSHAKE_MAX = 1 << 20  # a Dask handshake is a few hundred bytes of msgpack
@@ -94,7 +94,8 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
     """A ``distributed.Client`` on a new LocalCluster or on ``scheduler`` (see module doc).
 
     ``workers`` = worker processes of the LocalCluster (default one per core), each
-    single-threaded, started without Dask's malloc-trim setting (``worker_environ``).
+    single-threaded, started with malloc settings that keep freed memory for the next
+    task instead of Dask's (``worker_environ``).
     Closing is quiet and bounded in time, also after Ctrl-C.
     """
     require("distributed", "campaign", "running on Dask")
@@ -119,13 +120,26 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
             import dask
 
             n = workers if workers is not None else (os.cpu_count() or 1)
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ(),
-                                  **_QUIET_WORKERS}):
-                # no dashboard; the scheduler's small HTTP server (health routes) on a free
-                # port, so that another cluster on this machine (port 8787) is not an issue
-                cluster = LocalCluster(n_workers=local_workers(n), threads_per_worker=1,
-                                       processes=True, dashboard_address=":0",
-                                       scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR)
+            env = worker_environ()
+            # Dask's nannies put these into this process's own environment before they
+            # spawn a worker (and take any value found there over the config's): ours are
+            # for the workers only, so this process's are put back once they are up
+            saved = {k: os.environ.get(k) for k in env}
+            try:
+                with dask.config.set({"distributed.nanny.pre-spawn-environ": env,
+                                      **_QUIET_WORKERS}):
+                    # no dashboard; the scheduler's small HTTP server (health routes) on a
+                    # free port, so that another cluster on this machine (port 8787) is no issue
+                    cluster = LocalCluster(n_workers=local_workers(n), threads_per_worker=1,
+                                           processes=True, dashboard_address=":0",
+                                           scheduler_kwargs={"dashboard": False},
+                                           silence_logs=logging.ERROR)
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
             client = Client(cluster)
         yield client
     except KeyboardInterrupt:
@@ -158,18 +172,32 @@ _QUIET_WORKERS = {"distributed.worker.profile.enabled": False,
                   "distributed.scheduler.worker-saturation": 1.0}
 
 
-def worker_environ() -> dict:
-    """Dask's worker environment without ``MALLOC_TRIM_THRESHOLD_``.
+#: glibc malloc settings of our workers (``worker_environ``): arrays up to 32 MiB (glibc's
+#: largest mmap threshold on 64-bit) come from the heap, and up to 1 GiB of freed heap is
+#: kept for the next task instead of being handed back to the kernel
+MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(1 << 30)}
 
-    Dask sets it (65536) so that workers hand freed memory back to the OS. Setting it
-    also freezes glibc's dynamic mmap threshold, so that every large array is a fresh
-    mapping that page-faults on first touch: ``regionmap``'s plane fits ran 2.2x slower
-    in such a worker (measured at 2048^2). Peak memory is the same either way.
+
+def worker_environ() -> dict:
+    """Dask's worker environment, with our malloc settings (``MALLOC_ENV``) in place of
+    Dask's ``MALLOC_TRIM_THRESHOLD_=65536``.
+
+    Dask's value hands freed memory back to the OS at once and freezes glibc's dynamic
+    mmap threshold: every large array is then a fresh mapping that page-faults on first
+    touch, and ``regionmap``'s plane fits ran 2.2x slower (measured at 2048^2). Without
+    it, glibc's dynamic threshold still gives back and maps afresh most of a tile's
+    arrays (a 1024^2 tile's: 9 MB each, about 160 MB a task): 40 000 page faults and 20 %
+    of a planes task's time in the kernel zeroing pages, the part of the work that a
+    second core shares worst. With ``MALLOC_ENV`` the next task reuses the memory: a
+    planes task 17 % faster in one process (8192^2 tiles, 1.2 M page faults -> 2 000),
+    for a worker's resident memory staying at its largest task's heap (a few hundred
+    MB) between tasks. Arrays above 32 MiB (a 16 384-wide band's) are still mappings.
     """
     import dask
 
-    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
-    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    env = {k: str(v) for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ", {})
+                                  or {}).items() if v is not None}
+    env.update(MALLOC_ENV)
     return env
 
 

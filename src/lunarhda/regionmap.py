@@ -1191,17 +1191,26 @@ class _Runner:
         if self.client is None:
             return
         res = self.client.run(_probe, path, out_parent)
-        for worker, (problem, trim) in res.items():
+        for worker, (problem, _) in res.items():
             if problem:
                 raise InputError(f"Dask worker {worker}: {problem} (workers must see the "
                                  "DTM and the output directory at the same paths)")
-        slow = [w for w, (_, trim) in res.items() if trim]
+        from .cluster import MALLOC_ENV
+
+        slow = {w: env for w, (_, env) in res.items() if env != MALLOC_ENV}
         if slow:
-            sys.stderr.write(f"lunarhda map: warning: {len(slow)} Dask worker(s) run with "
-                             f"MALLOC_TRIM_THRESHOLD_={res[slow[0]][1]} (Dask's default): every "
-                             "large array then page-faults afresh and the fits run about 2x "
-                             "slower; start them with it unset (dask config "
-                             "distributed.nanny.pre-spawn-environ)\n")
+            env = next(iter(slow.values()))
+            now = " ".join(f"{k}={v}" for k, v in env.items()) or "neither set"
+            # Dask's default (a trim threshold of 64 KiB) makes every large array a fresh
+            # mapping; glibc's defaults give back and map afresh most of a tile's arrays
+            dask_default = env.get("MALLOC_TRIM_THRESHOLD_", "").isdigit() and \
+                int(env["MALLOC_TRIM_THRESHOLD_"]) < int(MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"])
+            sys.stderr.write(
+                f"lunarhda map: warning: {len(slow)} Dask worker(s) run with {now}: large "
+                "arrays then page-fault afresh in every task and the fits run about "
+                f"{'2x' if dask_default else '1.2x'} slower; start the workers with "
+                + " ".join(f"{k}={v}" for k, v in MALLOC_ENV.items())
+                + " (dask config distributed.nanny.pre-spawn-environ)\n")
 
     def scatter(self, obj):
         if not self.dask:
@@ -1310,15 +1319,17 @@ def _batch(fn, ctx, items) -> list:
     return [fn(ctx, *it) for it in items]
 
 
-def _probe(path: str, out_parent: str) -> tuple[str, str]:
-    """On a worker: (problem, malloc trim setting); problem '' if the DTM is readable and
-    the output directory's parent writable."""
-    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_", "")
+def _probe(path: str, out_parent: str) -> tuple[str, dict]:
+    """On a worker: (problem, its malloc settings of ``cluster.MALLOC_ENV``'s names);
+    problem '' if the DTM is readable and the output directory's parent writable."""
+    from .cluster import MALLOC_ENV
+
+    env = {k: os.environ[k] for k in MALLOC_ENV if k in os.environ}
     if not os.access(path, os.R_OK):
-        return f"cannot read {path}", trim
+        return f"cannot read {path}", env
     if not os.access(out_parent, os.W_OK):
-        return f"cannot write in {out_parent}", trim
-    return "", trim
+        return f"cannot write in {out_parent}", env
+    return "", env
 
 
 class _Progress:

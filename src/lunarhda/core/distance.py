@@ -79,36 +79,55 @@ def squared_distance_strip(target: np.ndarray, up: np.ndarray, down: np.ndarray,
         Squared distance of a column with no target (``big_distance`` of the map).
 
     Lines are processed in a few chunks, each with its own work buffers. The column
-    pass is a two-way sweep (the input is binary); the row pass is the parabola
-    envelope.
+    pass is a two-way sweep (the input is binary), run row by row over a chunk of
+    columns: the array is read and written in memory order, where a sweep down each
+    column in turn strides a whole row (128 KiB in a 16 384-wide band) per step and
+    waits on memory (``_squared_distance_strip_by_column``, the same arithmetic, is
+    kept as the reference). The row pass is the parabola envelope.
     """
     rows, cols = target.shape
     D = np.empty((rows, cols))
     n = max(rows, cols)
     nch = min(8, n)
     for ch in prange(nch):
-        d = np.empty(n)
-        for c in range(ch * cols // nch, (ch + 1) * cols // nch):
-            # the first pass is on a binary map: the nearest target in the column by a
-            # forward and a backward sweep (no parabolas needed)
-            has = up[c] > 0
-            last = -up[c]
-            for r in range(rows):
+        a, b = ch * cols // nch, (ch + 1) * cols // nch
+        # per column of the chunk: row of the nearest target seen so far (above, then
+        # below), and whether there is one
+        last = np.empty(b - a, np.int64)
+        has = np.empty(b - a, np.bool_)
+        for c in range(a, b):
+            has[c - a] = up[c] > 0
+            last[c - a] = -up[c]
+        for r in range(rows):
+            for c in range(a, b):
+                k = c - a
                 if target[r, c]:
-                    last = r
-                    has = True
-                d[r] = float((r - last) * (r - last)) if has else big
-            has = down[c] > 0
-            last = rows - 1 + down[c]
-            for r in range(rows - 1, -1, -1):
+                    last[k] = r
+                    has[k] = True
+                D[r, c] = float((r - last[k]) * (r - last[k])) if has[k] else big
+        for c in range(a, b):
+            has[c - a] = down[c] > 0
+            last[c - a] = rows - 1 + down[c]
+        for r in range(rows - 1, -1, -1):
+            for c in range(a, b):
+                k = c - a
                 if target[r, c]:
-                    last = r
-                    has = True
-                if has:
-                    dd = float((last - r) * (last - r))
-                    if dd < d[r]:
-                        d[r] = dd
-                D[r, c] = d[r]
+                    last[k] = r
+                    has[k] = True
+                if has[k]:
+                    dd = float((last[k] - r) * (last[k] - r))
+                    if dd < D[r, c]:
+                        D[r, c] = dd
+    _row_pass(D)
+    return D
+
+
+@njit(parallel=True)
+def _row_pass(D):
+    """The row pass of the transform, in place: each row's 1-D squared transform."""
+    rows, cols = D.shape
+    n = max(rows, cols)
+    nch = min(8, n)
     for ch in prange(nch):
         f = np.empty(n)
         d = np.empty(n)
@@ -120,4 +139,34 @@ def squared_distance_strip(target: np.ndarray, up: np.ndarray, down: np.ndarray,
             _edt_1d(f, cols, d, v, z)
             for c in range(cols):
                 D[r, c] = d[c]
+
+
+@njit
+def _squared_distance_strip_by_column(target, up, down, big):
+    """``squared_distance_strip`` with its column pass as a sweep down each column in
+    turn (the textbook order, and this module's kernel until 2026-12-21): the reference
+    the fast kernel is tested against, bit for bit."""
+    rows, cols = target.shape
+    D = np.empty((rows, cols))
+    d = np.empty(max(rows, cols))
+    for c in range(cols):
+        has = up[c] > 0
+        last = -up[c]
+        for r in range(rows):
+            if target[r, c]:
+                last = r
+                has = True
+            d[r] = float((r - last) * (r - last)) if has else big
+        has = down[c] > 0
+        last = rows - 1 + down[c]
+        for r in range(rows - 1, -1, -1):
+            if target[r, c]:
+                last = r
+                has = True
+            if has:
+                dd = float((last - r) * (last - r))
+                if dd < d[r]:
+                    d[r] = dd
+            D[r, c] = d[r]
+    _row_pass(D)
     return D
