@@ -21,8 +21,8 @@ from urllib.parse import urlparse
 from ._validate import positive, positive_int
 from .io.errors import InputError, require
 
-__all__ = ["probe_scheduler", "dask_client", "quiet_dask", "worker_environ", "MALLOC_ENV", "child_processes",
-           "kill_processes"]
+__all__ = ["probe_scheduler", "dask_client", "quiet_dask", "worker_environ", "MALLOC_ENV",
+           "child_processes", "kill_processes"]
 
 _HANDSHAKE_MAX = 1 << 20  # a Dask handshake is a few hundred bytes of msgpack
 
@@ -188,8 +188,8 @@ def worker_environ() -> dict:
     it, glibc's dynamic threshold still gives back and maps afresh most of a tile's
     arrays (a 1024^2 tile's: 9 MB each, about 160 MB a task): 40 000 page faults and 20 %
     of a planes task's time in the kernel zeroing pages, the part of the work that a
-    second core shares worst. With ``MALLOC_ENV`` the next task reuses the memory: a
-    planes task 17 % faster in one process (8192^2 tiles, 1.2 M page faults -> 2 000),
+    second core shares worst. With ``MALLOC_ENV`` the next task reuses the memory:
+    planes tasks 14-17 % faster in one process (8192^2 tiles, 1.2 M page faults -> 2 000),
     for a worker's resident memory staying at its largest task's heap (a few hundred
     MB) between tasks. Arrays above 32 MiB (a 16 384-wide band's) are still mappings.
     """
