@@ -496,6 +496,19 @@ def test_worker_malloc_settings_reuse_freed_memory():
     assert {k: worker_environ()[k] for k in MALLOC_ENV} == MALLOC_ENV
 
 
+def test_the_malloc_warning_names_slow_settings_only():
+    from lunarhda.regionmap import _malloc_slowdown
+
+    mm, tr = "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_"
+    assert _malloc_slowdown({tr: "65536"}) == "2x"                    # Dask's default
+    assert _malloc_slowdown({}) == "1.2x"                             # glibc's defaults
+    assert _malloc_slowdown({mm: "33554432"}) == "1.2x"
+    assert _malloc_slowdown({mm: "1048576", tr: "1073741824"}) == "1.2x"
+    assert _malloc_slowdown({mm: "33554432", tr: "1073741824"}) is None     # ours
+    assert _malloc_slowdown({mm: "33554432", tr: "4294967296"}) is None     # more than ours
+    assert _malloc_slowdown({mm: "lots", tr: "1073741824"}) == "1.2x"
+
+
 def test_a_local_cluster_that_fails_to_start_leaves_nothing(dtm, tmp_path, monkeypatch):
     # the LocalCluster starts in a thread while this process scans the tiles (and writes
     # their parts): if it never comes up, the error is raised and the new run's parts go

@@ -1197,18 +1197,14 @@ class _Runner:
                                  "DTM and the output directory at the same paths)")
         from .cluster import MALLOC_ENV
 
-        slow = {w: env for w, (_, env) in res.items() if env != MALLOC_ENV}
+        slow = {w: env for w, (_, env) in res.items() if _malloc_slowdown(env)}
         if slow:
             env = next(iter(slow.values()))
             now = " ".join(f"{k}={v}" for k, v in env.items()) or "neither set"
-            # Dask's default (a trim threshold of 64 KiB) makes every large array a fresh
-            # mapping; glibc's defaults give back and map afresh most of a tile's arrays
-            dask_default = env.get("MALLOC_TRIM_THRESHOLD_", "").isdigit() and \
-                int(env["MALLOC_TRIM_THRESHOLD_"]) < int(MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"])
             sys.stderr.write(
                 f"lunarhda map: warning: {len(slow)} Dask worker(s) run with {now}: large "
                 "arrays then page-fault afresh in every task and the fits run about "
-                f"{'2x' if dask_default else '1.2x'} slower; start the workers with "
+                f"{_malloc_slowdown(env)} slower; start the workers with "
                 + " ".join(f"{k}={v}" for k, v in MALLOC_ENV.items())
                 + " (dask config distributed.nanny.pre-spawn-environ)\n")
 
@@ -1317,6 +1313,24 @@ class _Runner:
 
 def _batch(fn, ctx, items) -> list:
     return [fn(ctx, *it) for it in items]
+
+
+def _malloc_slowdown(env: dict) -> str | None:
+    """How much slower the fits run in a worker with these malloc variables than with
+    ``cluster.MALLOC_ENV`` (measured), or None where they reuse memory as ours do."""
+    from .cluster import MALLOC_ENV
+
+    def num(k):
+        v = env.get(k, "")
+        return int(v) if v.isdigit() else None
+
+    mmap, trim = num("MALLOC_MMAP_THRESHOLD_"), num("MALLOC_TRIM_THRESHOLD_")
+    if trim is not None and trim < int(MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"]):
+        return "2x"       # Dask's default (64 KiB): every large array a fresh mapping
+    if mmap is None or trim is None or mmap < int(MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"]) \
+            or trim < int(MALLOC_ENV["MALLOC_TRIM_THRESHOLD_"]):
+        return "1.2x"     # glibc's dynamic thresholds give most of a tile's arrays back
+    return None
 
 
 def _probe(path: str, out_parent: str) -> tuple[str, dict]:
