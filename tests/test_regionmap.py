@@ -547,6 +547,25 @@ def test_a_truncated_dtm_is_one_line_and_leaves_nothing(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_missing_folders_above_out_are_made_and_removed_again_on_a_bad_input(dtm, tmp_path):
+    # as every command does: the README's `--out out/lola` works on a fresh clone
+    res = map_region(dtm, tmp_path / "a" / "b" / "out", RegionMapConfig(tile=48, sites=2),
+                     workers=0, progress=False)
+    assert (tmp_path / "a" / "b" / "out" / "regionmap.json").exists() and res.sites
+    # a new run that stops on a bad input leaves none of the folders it made
+    cut = _truncated_dtm(tmp_path)
+    with pytest.raises(InputError, match="truncated or corrupt"):
+        map_region(cut, tmp_path / "c" / "d" / "out", RegionMapConfig(tile=128), workers=0,
+                   progress=False)
+    assert not (tmp_path / "c").exists()
+    # --out below a file: one line naming it, nothing made
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(InputError, match=r"f is a file, not a directory"):
+        map_region(dtm, tmp_path / "f" / "g" / "out", RegionMapConfig(tile=48), workers=0,
+                   progress=False)
+    assert (tmp_path / "f").read_text() == "x"
+
+
 def test_a_bad_input_found_while_the_local_cluster_starts_leaves_no_process(tmp_path):
     # the LocalCluster starts in a thread while this process scans the first tiles: a
     # truncated DTM found there must take down every process the start makes (it may

@@ -105,6 +105,36 @@ def test_sigint_while_the_map_cluster_starts(tmp_path):
     assert alive == []
 
 
+def test_ctrl_c_at_a_terminal_during_the_map_planes_pass(tmp_path):
+    # a terminal's Ctrl-C goes to the whole process group, workers included: they leave it
+    # to the client (no traceback from each, no scheduler log of their loss), which kills
+    # them and keeps the finished tiles for --resume
+    import psutil
+
+    from lunarhda.synthdtm import SyntheticDtmConfig, write_synthetic_dtm
+
+    dtm = tmp_path / "dtm.tif"
+    write_synthetic_dtm(str(dtm), SyntheticDtmConfig(shape=(1024, 1024), seed=1))
+    out = tmp_path / "map"
+    cmd = [EXE, "map", str(dtm), "--out", str(out), "--workers", "2", "--tile", "128"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    _wait_for_line(proc, "lunarhda map planes")
+    kids = psutil.Process(proc.pid).children(recursive=True)
+    t0 = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)
+    proc.wait(timeout=30)
+    dt = time.monotonic() - t0
+    rest = proc.stderr.read()
+    assert proc.returncode == 130 and dt < 2.0, (proc.returncode, dt, rest)
+    assert rest.strip().splitlines()[-1].startswith("lunarhda: interrupted; finished tiles"), rest
+    assert "Traceback" not in rest and "ERROR" not in rest, rest
+    _, alive = psutil.wait_procs(kids, timeout=2.0)
+    assert alive == []
+    r = subprocess.run(cmd + ["--resume", "--no-progress"], capture_output=True, text=True)
+    assert r.returncode == 0 and "reused" in r.stdout, r.stderr
+
+
 def _dense_cloud(rng):
     # a jittered 0.18 m lattice over 10 m: no gaps, and dense enough that the detection
     # limit (issue 14) has nothing to warn of, so that stderr stays empty

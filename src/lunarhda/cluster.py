@@ -141,6 +141,10 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
                     else:
                         os.environ[k] = v
             client = Client(cluster)
+            # Ctrl-C at a terminal reaches the whole process group: our workers leave it to
+            # this process (which kills them at once, below) instead of each dying on its
+            # own with a traceback and the scheduler logging their loss
+            client.run(_ignore_interrupt)
         yield client
     except KeyboardInterrupt:
         # Ctrl-C must stop us within a second: no graceful shutdown, kill the processes
@@ -159,6 +163,13 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, tim
         with contextlib.suppress(Exception):
             if cluster is not None:
                 cluster.close(timeout=2)
+
+
+def _ignore_interrupt():
+    """On one of our LocalCluster's workers (its event loop runs in the main thread)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 #: our LocalClusters' settings. Dask's sampling profiler (every 10 ms) and GIL monitor

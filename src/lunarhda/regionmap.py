@@ -1527,8 +1527,8 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     out_dir : str
         Receives the COGs of ``OUTPUTS``, ``sites.geojson``, ``sites.csv``,
         ``quicklook.png`` and ``regionmap.json``; intermediates in ``out_dir/parts``
-        (removed at the end unless ``config.keep_parts``). Must not exist, be empty, or
-        hold a region map (with ``resume``).
+        (removed at the end unless ``config.keep_parts``). Must not exist (missing
+        folders above it are made), be empty, or hold a region map (with ``resume``).
     config : RegionMapConfig
     workers : int or None
         0 = in this process; None = one Dask worker per core; ignored with ``scheduler``.
@@ -1581,8 +1581,15 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     if state == "done":
         return _result_from_record(out_dir)
     d_bytes = 4 if _dist.big_distance(grid.rows, grid.cols) < 2 ** 32 else 8
+    # missing folders above --out are made, as every command makes them; the nearest one
+    # that exists takes the disk check and the workers' write probe, and a new run that
+    # fails removes the folders it made
+    made = []
+    while not os.path.exists(parent):
+        made.append(parent)
+        parent = os.path.dirname(parent)
     if not os.path.isdir(parent):
-        raise InputError(f"the parent of --out does not exist: {parent}")
+        raise InputError(f"--out {out_dir}: {parent} is a file, not a directory")
     need = _estimate_bytes(grid, config, d_bytes)
     free = shutil.disk_usage(parent).free
     if state == "new" and need > free:
@@ -1610,8 +1617,9 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         # parts for --resume
         if state == "new" and (runner.failed_to_start or isinstance(exc, InputError)):
             shutil.rmtree(os.path.join(out_dir, "parts"), ignore_errors=True)
-            with contextlib.suppress(OSError):
-                os.rmdir(out_dir)
+            for d in [out_dir, *made]:
+                with contextlib.suppress(OSError):
+                    os.rmdir(d)
         raise
     finally:
         runner.close(interrupted=interrupted)
