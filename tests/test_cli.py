@@ -55,7 +55,10 @@ def test_scan_then_designate_round_trip(demo_dir, tmp_path):
     arr = np.load(pts)
     assert arr.shape == (10000, 3)
     out = tmp_path / "des"
-    assert main(["designate", str(pts), "--out", str(out), "--gsd", "0.875", "--no-figures"]) == 0
+    # the demo's rock field holds rocks this sampling cannot certify against (P(safe) 0.89):
+    # the round trip is about the formats, so the P(safe) gate is off
+    assert main(["designate", str(pts), "--out", str(out), "--gsd", "0.875", "--no-figures",
+                 "--min-psafe", "none"]) == 0
     rec = json.loads((out / "result.json").read_text())
     assert rec["status"] == "ok"
     assert 62 <= rec["target"]["x"] <= 80 and 41 <= rec["target"]["y"] <= 59
@@ -63,13 +66,13 @@ def test_scan_then_designate_round_trip(demo_dir, tmp_path):
     csv = tmp_path / "pts.csv"
     np.savetxt(csv, arr, delimiter=",", header="x,y,z", comments="")
     assert main(["designate", str(csv), "--out", str(tmp_path / "c"), "--gsd", "0.875",
-                 "--no-figures"]) == 0
+                 "--no-figures", "--min-psafe", "none"]) == 0
     assert json.loads((tmp_path / "c" / "result.json").read_text())["target"] == rec["target"]
     assert main(["designate", str(demo_dir / "dem.tif"), "--out", str(tmp_path / "d")]) == 0
     assert (tmp_path / "d" / "cost.png").exists()
     # the full-resolution method and concentration steps from the command line
     assert main(["designate", str(pts), "--out", str(tmp_path / "f"), "--gsd", "0.875", "--method",
-                 "fast", "--refine-steps", "5", "--no-figures"]) == 0
+                 "fast", "--refine-steps", "5", "--no-figures", "--min-psafe", "none"]) == 0
     fast = json.loads((tmp_path / "f" / "result.json").read_text())
     assert fast["parameters"]["lmeds"]["method"] == "fast"
     assert fast["parameters"]["lmeds"]["refine_steps"] == 5

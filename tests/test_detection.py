@@ -102,7 +102,10 @@ def test_margin_none_is_bit_identical_to_the_thesis_maps():
     golden = json.load(open(GOLDEN))["terrains"]
     for name in SCENARIOS:
         scen = make_scenario(name, 0)
-        _, base = simulate_single_shot(scen.dem, LidarConfig(), HdaConfig(margin=parse_margin("none")), 7)
+        # the thesis's maps and designation: no margin, no P(safe) threshold (P(safe) itself
+        # is computed, and changes no map)
+        _, base = simulate_single_shot(scen.dem, LidarConfig(), HdaConfig(margin=parse_margin("none"),
+                                                                          min_psafe=None), 7)
         for s in THESIS_STRATEGIES:       # the golden file holds the thesis's four
             r = base if s == base.config.strategy else base.restrategise(s)
             d = r.designation

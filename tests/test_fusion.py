@@ -36,6 +36,7 @@ def test_fusing_frames_reduces_noise_and_updates_the_designation():
         # roughness in the (flat) safe zone is mostly noise: it falls as frames accumulate
         errs.append(np.nanmean(res.planes.roughness_m[inside]))
     assert errs[-1] < 0.75 * errs[0]
-    assert all(d.ok for d in targets)
-    assert sc.safe_zone.contains(targets[-1].x_m, targets[-1].y_m)
+    # a frame that cannot certify a site says so (P(safe) below the threshold); the fused map can
+    assert all(d.ok or "P(safe)" in d.reason for d in targets)
+    assert targets[-1].ok and sc.safe_zone.contains(targets[-1].x_m, targets[-1].y_m)
     assert np.nanmedian(acc.variance_m2()[inside]) > 0

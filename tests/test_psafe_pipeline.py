@@ -54,14 +54,29 @@ def test_default_lander_is_the_footprints():
 
 
 def test_thesis_strategies_unchanged_by_psafe(field, base):
-    """With no P(safe) option the thesis strategies are bit for bit those of the thesis pipeline."""
+    """Without a P(safe) threshold (``min_psafe=None``) the thesis strategies are bit for bit
+    those of the thesis pipeline; with the default (``"auto"``) each designates the thesis's
+    cell when it reaches the threshold, else the best cell that does, else no safe site."""
     plain = run_hda(field, HdaConfig(noise="none"), rng=0)
+    free = run_hda(field, HdaConfig(height_sigma_m=0.03, min_psafe=None), rng=0)
     assert plain.safety is None and base.safety is not None
+    assert plain.config.min_psafe_value is None and base.config.min_psafe_value == 0.95
     for st in THESIS_STRATEGIES:
-        a, b = plain.restrategise(st), base.restrategise(st)
+        a, b, c = plain.restrategise(st), free.restrategise(st), base.restrategise(st)
         assert (a.designation.row, a.designation.col, a.designation.cost) == \
             (b.designation.row, b.designation.col, b.designation.cost)
         assert np.array_equal(a.maps.integrated, b.maps.integrated)
+        assert np.array_equal(a.maps.integrated, c.maps.integrated)
+        d = c.designation
+        if d.ok:
+            assert d.p_safe >= 0.95
+            # among the cells that reach 0.95, the thesis's rule: the least integrated cost
+            ok = (c.p_safe >= 0.95) & np.isfinite(c.maps.integrated)
+            if (a.designation.row is not None and c.p_safe[a.designation.row, a.designation.col] >= 0.95):
+                assert (d.row, d.col) == (a.designation.row, a.designation.col)
+            assert ok[d.row, d.col]
+        else:
+            assert d.reason and "0.95" in d.reason
 
 
 def test_declared_sigma_and_unknown(field):
@@ -160,26 +175,36 @@ def test_calibration_statistics():
     from lunarhda.montecarlo import calibration
 
     rows = []
-    # 40 designations at P = 0.95, 38 truly safe: observed 0.95 -> calibrated; Brier by hand:
-    # (38 * 0.05^2 + 2 * 0.95^2) / 40 = 0.04750
-    for i in range(40):
+    # 120 designations at P = 0.95, 114 truly safe by the lander rule: observed 0.95 ->
+    # calibrated; Brier by hand: (114 * 0.05^2 + 6 * 0.95^2) / 120 = 0.04750. By the
+    # footprint rule 60 are safe: observed 0.5, not calibrated
+    for i in range(120):
         rows.append({"terrain": "t", "run": i, "strategy": "psafe", "status": "ok", "p_safe": 0.95,
-                     "lander_true_safe": i >= 2})
-    rows.append({"terrain": "t", "run": 40, "strategy": "psafe", "status": "no_safe_site",
+                     "lander_true_safe": i >= 6, "true_safe": i % 2 == 0,
+                     "both_true_safe": i >= 6 and i % 2 == 0})
+    rows.append({"terrain": "t", "run": 120, "strategy": "psafe", "status": "no_safe_site",
                  "p_safe": math.nan, "lander_true_safe": False})
     c = calibration(rows)["t"]
-    assert c["n"] == 40 and c["brier"] == pytest.approx(0.0475)
+    assert c["n"] == 120 and c["brier"] == pytest.approx(0.0475)
     b = [b for b in c["bins"] if b["n"]][0]
-    assert (b["lo"], b["hi"], b["judged"], b["within_tolerance"]) == (0.9, 0.99, True, True)
+    assert (b["lo"], b["hi"], b["judged"], b["within_tolerance"]) == (0.95, 0.99, True, True)
     assert c["calibrated"] is True
-    assert c["psafe"]["n"] == 40 and c["psafe"]["rate"] == pytest.approx(0.95) and c["psafe"]["no_safe_site"] == 1
+    assert c["psafe"]["n"] == 120 and c["psafe"]["rate"] == pytest.approx(0.95) and c["psafe"]["no_safe_site"] == 1
+    f = calibration(rows, rule="footprint")["t"]
+    assert f["observed"] == pytest.approx(0.5) and f["calibrated"] is False and f["rule"] == "footprint"
+    assert calibration(rows, rule="both")["t"]["observed"] == pytest.approx(57 / 120)
+    # fewer than 100 in a bin: reported, not judged
+    assert calibration(rows[:99])["t"]["bins"][10]["judged"] is False
+    with pytest.raises(ValueError, match="rule"):
+        calibration(rows, rule="disc")
 
 
 def test_tiny_campaign_reports_calibration(tmp_path):
     pytest.importorskip("pyarrow")
     from lunarhda.montecarlo import CampaignConfig, TerrainSpec, load_runs, run_campaign
 
-    cfg = CampaignConfig((TerrainSpec("lunar-smooth"),), runs=2, strategies=("ls+dtnr+dtns", "psafe"))
+    cfg = CampaignConfig((TerrainSpec("lunar-smooth"),), runs=2, strategies=("ls+dtnr+dtns", "psafe"),
+                         margins=("auto",))
     run_campaign(cfg, str(tmp_path / "mc"), workers=0, progress=False)
     rows = load_runs(str(tmp_path / "mc"))
     assert {r["strategy"] for r in rows} == {"ls+dtnr+dtns", "psafe"}
@@ -219,7 +244,7 @@ def test_cli_lander_that_fits_nowhere(tmp_path, field, capsys):
     (tmp_path / "far.json").write_text('{"preset": "thesis", "pad_radius_m": 1000.0}')
     out = tmp_path / "o"
     args = ["designate", str(tmp_path / "dem.npy"), "--cell-size", "0.25", "--out", str(out), "--no-figures",
-            "--lander", str(tmp_path / "far.json")]
+            "--lander", str(tmp_path / "far.json"), "--min-psafe", "none"]
     assert main(args) == 0
     cap = capsys.readouterr()
     assert "P(safe) is 0 everywhere" in cap.err and "fits at no site" in cap.err

@@ -204,10 +204,11 @@ def test_level_auto_keeps_a_down_looking_camera_over_a_ramp():
 
 
 def test_designate_pcd_camera_down_on_request_warns(tmp_path, capsys):
-    # an explicit --level camera-down is honoured, but the 44 deg tilt is never silent
+    # an explicit --level camera-down is honoured, but the 44 deg tilt is never silent: the
+    # floor is then a 44 deg slope, and there is no safe site on it (exit 3, and why)
     out = tmp_path / "d"
     assert main(["designate", FRAME + ".pcd", "--out", str(out), "--level", "camera-down", "--gsd", "0.02",
-                 *KINECT]) == 0
+                 *KINECT]) == 3
     err = capsys.readouterr().err
     rec = json.loads((out / "result.json").read_text())
     assert rec["level_frame"]["estimated"] is False and "straight down" in rec["level"]["frame"]
@@ -216,6 +217,7 @@ def test_designate_pcd_camera_down_on_request_warns(tmp_path, capsys):
     warns = [w for w in rec["warnings"] if not w.startswith("detection limit")]
     assert len(warns) == 1 and "tilted 44.1 deg" in warns[0]
     assert "warning: the dominant plane" in err
+    assert rec["status"] == "no_safe_site" and "slope" in rec["reason"]
 
 
 def test_designate_real_laz_and_depth_errors(autzen_designated, tmp_path, capsys):

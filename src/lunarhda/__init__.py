@@ -46,6 +46,10 @@ _EXPORTS = {
     ".lander": ("Lander", "LANDER_PRESETS", "get_lander"),
     ".sampling": ("RayNoise", "SensorNoise", "EmpiricalNoise", "SamplingModel", "Sampling"),
     ".psafe": ("PsafeConfig", "LanderSafety", "lander_safety", "lander_safety_monte_carlo"),
+    ".safety": ("SiteSafety", "assess_sites"),
+    ".unresolved": ("RockModel", "UnresolvedRocks", "unresolved_rocks", "planted_detectability"),
+    ".footrule": ("FootprintRuleSafety", "footprint_rule_probability"),
+    ".beamlidar": ("BeamLidarConfig", "BeamScan", "beam_scan"),
     ".descent": ("DescentConfig", "DescentResult", "simulate_descent"),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}

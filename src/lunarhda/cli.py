@@ -45,12 +45,13 @@ def _defaults():
     from .footprint import Footprint
     from .hazards import HazardThresholds
     from .lidar import LidarConfig
-    from .pipeline import HdaConfig
+    from .pipeline import MIN_PSAFE_AUTO, HdaConfig
     from .planes import PlaneFitConfig
     from .psafe import MIN_ORIENTATION_STEP_DEG
 
     return SimpleNamespace(hda=HdaConfig(), planes=PlaneFitConfig(), footprint=Footprint(), lidar=LidarConfig(),
-                           thresholds=HazardThresholds(), min_orientation_step_deg=MIN_ORIENTATION_STEP_DEG)
+                           thresholds=HazardThresholds(), min_orientation_step_deg=MIN_ORIENTATION_STEP_DEG,
+                           min_psafe_auto=MIN_PSAFE_AUTO)
 
 
 def _strategy_names() -> tuple[str, ...]:
@@ -114,6 +115,24 @@ def _pose(text):
         raise argparse.ArgumentTypeError(f"position within +-{MAX_POSE_M:g} m and angles within +-360 deg "
                                          f"expected, got {text!r}")
     return v
+
+
+def _min_psafe(text):
+    """``auto`` (the documented default), ``none`` (no threshold) or a probability in [0, 1]."""
+    t = str(text).strip().lower()
+    if t in ("auto", "none"):
+        return t
+    v = _num(float, 0, lo_open=False, hi=1, hi_open=False)(text)
+    return float(v)
+
+
+def _rock_abundance(text):
+    from .unresolved import parse_rock_abundance
+
+    try:
+        return parse_rock_abundance(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _margin(text):
@@ -323,8 +342,13 @@ def _add_psafe_options(p, d):
                    help=f"lander of the P(safe) rule: a preset ({', '.join(sorted(LANDER_PRESETS))}) or a "
                         ".json/.yaml file (default: the lander the footprint and tolerances stand for, "
                         "'thesis' for the defaults)")
-    p.add_argument("--min-psafe", type=_num(float, 0, lo_open=False, hi=1, hi_open=False), default=d.hda.min_psafe,
-                   metavar="P", help="refuse sites whose P(safe) is below P, whatever the strategy (0..1)")
+    p.add_argument("--min-psafe", type=_min_psafe, default="auto", metavar="auto|none|P",
+                   help="refuse sites whose P(safe) is below P, whatever the strategy: auto (default) is "
+                        f"{d.min_psafe_auto:g} whenever P(safe) is computed; none designates without it")
+    p.add_argument("--rock-abundance", type=_rock_abundance, default="auto", metavar="auto|K",
+                   help="rocks the grid cannot resolve, in P(safe): auto (default) estimates their abundance "
+                        "from the rocks the map detects; K declares a Golombek-Rapp abundance (0: none but "
+                        "those the map shows)")
     p.add_argument("--orientation-step", type=_num(float, d.min_orientation_step_deg, lo_open=False, hi=120,
                                                       hi_open=False),
                    default=math.degrees(d.hda.psafe.orientation_step_rad), metavar="DEG",
@@ -361,12 +385,18 @@ def _psafe_kwargs(a) -> dict:
 
     if a.strategy == "psafe" and a.noise == "none":
         raise UsageError("--strategy psafe needs P(safe): drop --noise none")
-    if a.min_psafe is not None and a.noise == "none":
+    if a.min_psafe not in ("auto", "none") and a.noise == "none":
         raise UsageError("--min-psafe needs P(safe): drop --noise none")
+    if a.rock_abundance != "auto" and a.noise == "none":
+        raise UsageError("--rock-abundance is part of P(safe): drop --noise none")
     if a.height_sigma is not None and a.noise != "auto":
         raise UsageError(f"--height-sigma is used by --noise auto, not --noise {a.noise}")
+    from .unresolved import RockModel
+
     return dict(lander=a.lander, psafe=PsafeConfig(orientation_step_rad=_m.radians(a.orientation_step)),
-                noise=a.noise, height_sigma_m=a.height_sigma, min_psafe=a.min_psafe)
+                noise=a.noise, height_sigma_m=a.height_sigma,
+                min_psafe=None if a.min_psafe == "none" else a.min_psafe,
+                rock_model=RockModel(abundance=a.rock_abundance))
 
 
 def _summary(res, extra: str = "") -> str:
@@ -384,11 +414,22 @@ def _summary(res, extra: str = "") -> str:
             lines.append(f"P(safe)    {ts['p_safe']:.4f}   lander {res.config.lander_model.name}: orientation "
                          f"{_fmt(ts['orientation_deg'], '.0f')} deg, tilt {_fmt(ts['tilt_deg'], '.2f')} deg, "
                          f"belly clearance {_f3(ts['clearance_m'])} m, height sigma {_f3(ts['height_sigma_m'])} m")
+            f = ts.get("p_safe_factors")
+            if f:
+                lines.append(f"factors    geometry {_fmt(f['p_geometry'], '.4f')} (lander {_fmt(f['p_lander'], '.4f')}, "
+                             f"footprint rule {_fmt(f['p_footprint'], '.4f')}) x unresolved rocks "
+                             f"{_fmt(f['p_unresolved'], '.4f')}")
         else:
             lines.append(f"P(safe)    not computed ({res.noise})")
     else:
-        why = (f" (or below --min-psafe {res.config.min_psafe:g})" if res.config.min_psafe is not None else "")
-        lines.append("status     NO SAFE SITE: every cell is a hazard, unknown, or too close to the map edge" + why)
+        lines.append(f"status     NO SAFE SITE: {d.reason or 'every cell is a hazard, unknown, or too close to the map edge'}")
+    if res.assessment is not None:
+        u = res.assessment.unresolved
+        lines.append(f"rocks      below the grid: {'declared' if u.model.declared else 'estimated'} abundance "
+                     f"k = {u.k_mean:.3g}" + ("" if u.model.declared else f" (90 % {u.k_low:.2g}-{u.k_high:.2g}, "
+                                                f"{u.n_detections} detections, {u.n_false} false alarms)")
+                     + f"; rocks from {u.hazard_height_m:.2f} m tall break the lander, detected reliably from "
+                     + ("-" if not math.isfinite(u.detect_height_m) else f"{u.detect_height_m:.2f} m"))
     w = d.weights
     lines.append(f"weights    terrain {w['terrain']:.3f}  dtnr {w['dtnr']:.3f}  dtns {w['dtns']:.3f}")
     lines.append("grid       %d x %d at %.3f m" % (res.dem.shape[0], res.dem.shape[1], res.dem.cell_size_m))
@@ -504,6 +545,16 @@ def cmd_demo(a) -> int:
                          f"true {'safe' if c['true_safe'] else 'UNSAFE'}{lander}")
         else:
             lines.append(f"  {c['strategy']:<13} no safe site")
+    if res.assessment is not None and res.config.rock_model.declared:
+        auto = res.with_rock_model("auto")
+        ad = auto.designation
+        u = auto.assessment.unresolved
+        lines.append(f"rock model declared k = {res.config.rock_model.abundance:g}: this simulated scenario's boulders "
+                     "are all above the detection limit, its cobbles under the tolerance")
+        lines.append("  estimated from the map instead (--rock-abundance auto, what a scan of unknown ground gets): "
+                     f"k = {u.k_mean:.3g} from {u.n_detections} detections; "
+                     + (f"target P(safe) {auto.target_safety()['p_safe']:.3f}" if ad.ok else
+                        f"no safe site ({ad.reason})"))
     lines.append(f"wrote {len(files)} files to {os.path.abspath(a.out)}")
     _emit("\n".join(lines))
     return _status_code(res)
@@ -585,6 +636,31 @@ def _read_options(a) -> dict:
     return opts
 
 
+def _sensor_noise(cloud, position, range_sigma):
+    """``SensorNoise`` of ``--sensor-position`` (in the cloud's units), the range sigma given
+    or estimated from the cloud (its local-plane height sigma over the median cosine of the
+    rays from the vertical)."""
+    import numpy as np
+
+    from .sampling import EmpiricalNoise, SensorNoise
+
+    if cloud.frame != "terrain":
+        raise UsageError("--sensor-position applies to terrain-frame points (a levelled camera frame has its "
+                         "pose: --pose)")
+    pts = cloud.points_m()
+    o = np.asarray(position, dtype=float) * (cloud.crs.unit_m if cloud.crs is not None else 1.0)
+    o[2] = float(position[2]) * cloud.z_unit_m
+    v = pts - o
+    rho = np.linalg.norm(v, axis=1)
+    if not (rho > 0).all() or not (v[:, 2] < 0).mean() > 0.99:
+        raise ValueError(f"--sensor-position {','.join(f'{t:g}' for t in position)} is not above the points "
+                         "(rays must point down to them)")
+    if range_sigma is None:
+        cosz = float(np.median(-v[:, 2] / rho))
+        range_sigma = float(np.median(EmpiricalNoise().point_sigmas(pts))) / max(cosz, 0.1)
+    return SensorNoise(float(range_sigma), tuple(float(t) for t in o))
+
+
 def cmd_designate(a) -> int:
     import numpy as np
 
@@ -595,6 +671,10 @@ def cmd_designate(a) -> int:
     from .pipeline import MIN_POINTS, run_hda
 
     cfg = _hda_config(a, gsd=a.gsd)
+    if a.range_sigma is not None and a.sensor_position is None:
+        raise UsageError("--range-sigma needs --sensor-position (the rays' geometry)")
+    if a.sensor_position is not None and a.noise != "auto":
+        raise UsageError(f"--sensor-position is used by --noise auto, not --noise {a.noise}")
     opts = _read_options(a)
     fmt_name = opts.pop("format", None)
     fmt = format_for(a.input, fmt_name) if os.path.exists(a.input) else None
@@ -628,7 +708,10 @@ def cmd_designate(a) -> int:
             data = level_points(data, a.level or "auto", pose=pose, slope_tolerance_rad=cfg.thresholds.slope_rad,
                                 threshold_m=a.ground_threshold if a.ground_threshold is not None else 0.01,
                                 rng=a.seed)
-        return run_hda(data, cfg, rng=a.seed, progress=reporter), data.points_m()
+        noise = None
+        if a.sensor_position is not None:
+            noise = _sensor_noise(data, a.sensor_position, a.range_sigma)
+        return run_hda(data, cfg, rng=a.seed, progress=reporter, noise=noise), data.points_m()
 
     res, points = _interruptible(work, reporter)
     summary = _summary(res)             # before writing: nothing is written for an answer we cannot state
@@ -689,8 +772,13 @@ def cmd_montecarlo(a) -> int:
             else:
                 raise ValueError(f"unknown terrain {t!r}; choose one of {', '.join(ALL_SCENARIOS)} or give a DEM file")
         specs = tuple(specs)
+    path = a.path if a.path is not None else ("cloud" if a.sensor == "beam" else "simulator")
+    if a.sensor == "beam" and path != "cloud":
+        raise UsageError("--sensor beam has no sampling model in the pipeline: it takes --path cloud")
     cfg = CampaignConfig(specs, runs=a.runs, strategies=a.strategies, seed=a.seed,
-                         hda=HdaConfig(distance_form=a.distance_form),
+                         hda=HdaConfig(distance_form=a.distance_form,
+                                       min_psafe=None if a.min_psafe == "none" else a.min_psafe),
+                         sensor=a.sensor, path=path,
                          lidar=LidarConfig(angle_sigma_rad=float(np.deg2rad(a.angle_noise)),
                                            off_nadir_rad=float(np.deg2rad(a.off_nadir))),
                          position_sigma_m=a.position_sigma,
@@ -714,11 +802,13 @@ def cmd_montecarlo(a) -> int:
         return EXIT_INTERRUPTED
     lines = [f"lunarhda montecarlo: {len(specs)} terrain(s) x {a.runs} runs in "
              f"{time.perf_counter() - t0:.1f} s -> {os.path.abspath(a.out)}",
-             f"{'terrain':<19}{'strategy':<26}{'safe %':>8}{'RMSE m':>8}{'true safe %':>13}{'no site %':>11}"]
+             f"{'terrain':<19}{'strategy':<26}{'safe %':>8}{'RMSE m':>8}{'true safe %':>13}{'lander %':>10}"
+             f"{'no site %':>11}"]
     for t, by in summary.items():
         for st, v in by.items():
             lines.append(f"{t:<19}{st:<26}{100 * v['safe_probability']:>8.0f}{v['rmse_m']:>8.1f}"
-                         f"{100 * v['true_safe_rate']:>13.0f}{100 * v['n_no_safe_site'] / v['n']:>11.0f}")
+                         f"{100 * v['true_safe_rate']:>13.0f}{100 * v['lander_true_safe_rate']:>10.0f}"
+                         f"{100 * v['n_no_safe_site'] / v['n']:>11.0f}")
     lines.append(f"report: {os.path.join(os.path.abspath(a.out), 'report.md')} (and report.html)")
     _emit("\n".join(lines))
     return EXIT_OK
@@ -1065,7 +1155,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_hda_options(d, dflt)
     _add_psafe_options(d, dflt)
     _add_common(d)
-    d.set_defaults(func=cmd_demo)
+    # the demo's terrain is simulated and its rocks known: none that breaks the lander is
+    # below the detection limit, so the demo declares it (and prints what auto would say)
+    d.set_defaults(func=cmd_demo, rock_abundance=0.0)
 
     lid = dflt.lidar
     s = sub.add_parser("scan", help="simulate a scanning-lidar measurement of a reference DEM", epilog=EPILOG)
@@ -1128,6 +1220,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grid spacing, m (default: mean point spacing, or the DEM's)")
     g.add_argument("--max-points", type=_num(int, 16, lo_open=False), default=50_000_000, metavar="N",
                    help="refuse point files declaring more points (default %(default)s)")
+    g.add_argument("--sensor-position", type=_floats("x,y,z"), default=None, metavar="X,Y,Z",
+                   help="where the sensor was, in the points' frame and units: each return's height error "
+                        "then follows its incidence (with --range-sigma, or the range sigma estimated from "
+                        "the cloud); a negative first value needs the = form, --sensor-position=-183,50,505")
+    g.add_argument("--range-sigma", type=_num(float, 0, lo_open=False, hi=1e3, hi_open=False), default=None,
+                   metavar="M", help="range error of the sensor, 1 sigma, m (with --sensor-position)")
     _add_hda_options(g, dflt)
     _add_psafe_options(g, dflt)
     _add_common(g)
@@ -1164,6 +1262,15 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="DEG", help="scan from this angle off nadir (the thesis: 0)")
     m.add_argument("--angle-noise", type=_num(float, 0, lo_open=False, hi=10, hi_open=False),
                    default=math.degrees(lid.angle_sigma_rad), metavar="DEG", help="mirror-angle error, 1 sigma")
+    m.add_argument("--sensor", choices=("lidar", "beam"), default="lidar",
+                   help="the scanner: the thesis's lidar model, or the rosette beam scanner (beam footprint, "
+                        "range walk) that P(safe) was not built on (default %(default)s)")
+    m.add_argument("--path", choices=("simulator", "cloud"), default=None,
+                   help="simulator: the scan's own sampling model reaches the pipeline; cloud: only the points, "
+                        "as a user's .npy would (default: simulator for the lidar, cloud for the beam)")
+    m.add_argument("--min-psafe", type=_min_psafe, default="auto", metavar="auto|none|P",
+                   help="the designation's P(safe) threshold (default auto; none: the strategies alone, to "
+                        "score P(safe) over its whole range)")
     m.add_argument("--no-progress", action="store_true")
     _add_common(m)
     m.set_defaults(func=cmd_montecarlo)

@@ -67,6 +67,11 @@ class Designation:
         margin).
     p_safe : float or None
         The lander's P(safe) at the target, when a P(safe) map was given.
+    reason : str or None
+        Why there is no safe site, in one line (None when ``ok``).
+    best_cell : (int, int) or None
+        With ``no_safe_site`` because of ``min_psafe``: the candidate cell of largest
+        P(safe) (the one that came closest).
     """
 
     status: str
@@ -82,6 +87,8 @@ class Designation:
     weights: dict = field(default_factory=dict)
     n_eligible: int = 0
     p_safe: float | None = None
+    reason: str | None = None
+    best_cell: tuple[int, int] | None = None
 
     @property
     def ok(self) -> bool:
@@ -168,12 +175,22 @@ def designate(dem: Dem, planes: SmoothPlanes, maps: HazardMaps, *,
         ok &= p > 0.0
     else:
         ok = eligible_cells(planes, maps, clear_footprint=clear_footprint)
+    best = None
     if min_psafe is not None:
-        ok &= np.where(np.isfinite(p_safe), p_safe, 0.0) >= float(min_psafe)
+        pv = np.where(np.isfinite(p_safe), p_safe, 0.0)
+        if ok.any():
+            i = int(np.argmax(np.where(ok, pv, -1.0)))
+            best = divmod(i, pv.shape[1])
+        ok &= pv >= float(min_psafe)
     n_ok = int(ok.sum())
     if n_ok == 0:
+        if best is not None:
+            why = f"no site reaches P(safe) {float(min_psafe):g}: the best has {float(p_safe[best]):.3g}"
+        else:
+            why = "every cell is a hazard, unknown, or too close to the map edge"
         return Designation("no_safe_site", strat.name, None, None, None, None, None,
-                           None, None, None, dict(maps.weights), 0)
+                           None, None, None, dict(maps.weights), 0, None, why,
+                           None if best is None else (int(best[0]), int(best[1])))
     if by_p:
         ok &= p >= float(np.max(p[ok])) - float(psafe_margin)
     cost = np.where(ok, maps.integrated, np.inf)

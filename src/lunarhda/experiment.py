@@ -26,6 +26,7 @@ from .quadrotor import Quadrotor, QuadrotorParams
 from .sensors import SR4000, TofCamera, capture
 from .terrain import Dem, add_rocks
 from .truth import touchdown_truth
+from .unresolved import RockModel
 
 __all__ = ["surface_model", "MissionResult", "fly_mission", "run_experiment"]
 
@@ -96,8 +97,10 @@ def fly_mission(dem: Dem, strategy: str, rng=None, *, camera: TofCamera = SR4000
     q.fly_to(hover, tol_m=0.02, settle_s=1.0, timeout_s=20.0, trace=trace)
     frame = capture(dem, camera, q.pose(), rng, measured_pose=q.measured_pose())
     pts = frame.points_world[np.isfinite(frame.points_world).all(axis=1)]
+    # the scale model's obstacles (boxes, blocks) are all resolved at the 2 cm grid: no rock
+    # below them is declared (P(safe)'s unresolved-rock factor, lunarhda.unresolved)
     cfg = HdaConfig(planes=PlaneFitConfig(footprint=FOOTPRINT), thresholds=THRESHOLDS,
-                    strategy=strategy, gsd_m=gsd_m)
+                    strategy=strategy, gsd_m=gsd_m, rock_model=RockModel(0.0))
     hda = run_hda_points(pts, cfg, rng, noise=frame.noise())   # the TOF frame's own noise model
     d = hda.designation
     if not d.ok:

@@ -38,11 +38,12 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from ._validate import non_negative, positive_int
+from ._validate import non_negative, one_of, positive_int
 from .hazards import STRATEGIES, get_strategy
 from .lidar import LidarConfig
 from .margins import parse_margin
-from .pipeline import HdaConfig, simulate_single_shot
+from .lidar import scan
+from .pipeline import HdaConfig, run_hda_points, simulate_single_shot
 from .scenarios import ALL_SCENARIOS, EXTRA_SCENARIOS, SCENARIOS, make_scenario, scenario_from_dem
 from .terrain import SafeZone, Scenario
 from .truth import lander_truth, touchdown_truth
@@ -50,20 +51,28 @@ from .truth import lander_truth, touchdown_truth
 __all__ = ["TerrainSpec", "CampaignConfig", "build_scenario", "run_one", "run_batch", "batches",
            "run_campaign", "finalise", "summarise", "wilson_interval", "bootstrap_rmse",
            "load_runs", "COLUMNS", "calibration", "CALIBRATION_EDGES", "CALIBRATION_MIN_RUNS",
-           "CALIBRATION_TOLERANCE"]
+           "CALIBRATION_TOLERANCE", "CALIBRATION_RULES", "SENSORS", "PATHS"]
 
-#: reliability-table bins of predicted P(safe): tenths, the top tenth split at 0.99
-CALIBRATION_EDGES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.99, 1.0)
+#: reliability-table bins of predicted P(safe): tenths, the top tenth split at 0.95 and 0.99
+CALIBRATION_EDGES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
 #: a bin is judged (observed within ``CALIBRATION_TOLERANCE`` of predicted) from this many runs
-CALIBRATION_MIN_RUNS = 30
+CALIBRATION_MIN_RUNS = 100
 CALIBRATION_TOLERANCE = 0.05
+#: the ground-truth rules P(safe) is scored against: the declared footprint rule
+#: (``true_safe``), the lander rule (``lander_true_safe``), and both (``both_true_safe``)
+CALIBRATION_RULES = {"footprint": "true_safe", "lander": "lander_true_safe", "both": "both_true_safe"}
+#: the sensors a campaign can scan with (``CampaignConfig.sensor``)
+SENSORS = ("lidar", "beam")
+#: how a scan reaches the pipeline (``CampaignConfig.path``)
+PATHS = ("simulator", "cloud")
 
 #: per-run table columns (timing columns ``t_*`` are the only non-deterministic ones)
 COLUMNS = ("terrain", "run", "seed", "strategy", "status", "x_m", "y_m", "inside_safe_zone",
            "distance_to_centre_m", "cost", "w_terrain", "w_dtnr", "w_dtns", "true_slope_deg",
            "true_max_deviation_m", "true_safe",
-           "p_safe", "orientation_deg", "tilt_deg", "clearance_m", "height_sigma_m",
+           "p_safe", "p_geometry", "p_unresolved", "orientation_deg", "tilt_deg", "clearance_m", "height_sigma_m",
            "lander_true_safe", "lander_true_safe_any", "lander_true_tilt_deg", "lander_true_clearance_m",
+           "both_true_safe", "sensor", "path", "reason",
            "mean_slope_deg", "mean_roughness_m",
            "position_error_x_m", "position_error_y_m", "attitude_error_x_rad",
            "attitude_error_y_rad", "t_scan_ms", "t_regrid_ms", "t_lmeds_ms", "t_hazards_ms",
@@ -135,6 +144,15 @@ class CampaignConfig:
         for the only policy) and ``STRATEGY+margin:LABEL`` otherwise. The run's
         measurement carries the sampling model when one of them needs it (``hda.margin``
         is replaced by these).
+    sensor : {"lidar", "beam"}
+        The scanner: ``lunarhda.lidar`` (the thesis's model) or ``lunarhda.beamlidar``
+        (a rosette with a beam footprint and range walk, built from ``lidar``'s altitude,
+        field of view, density, noise and tilt: ``beam_config``).
+    path : {"simulator", "cloud"}
+        ``simulator``: the scan's own sampling model reaches the pipeline
+        (``simulate_single_shot``); ``cloud``: only the points do, as a user's ``.npy``
+        would (``run_hda_points`` on its own grid, noise estimated from the points). The
+        beam sensor has only the cloud path.
     """
 
     terrains: tuple[TerrainSpec, ...]
@@ -147,8 +165,14 @@ class CampaignConfig:
     position_sigma_m: float = 0.0
     attitude_sigma_rad: float = 0.0
     margins: tuple[str, ...] = ("none",)
+    sensor: str = "lidar"
+    path: str = "simulator"
 
     def __post_init__(self):
+        one_of("sensor", self.sensor, SENSORS)
+        one_of("path", self.path, PATHS)
+        if self.sensor == "beam" and self.path != "cloud":
+            raise ValueError("the beam sensor has no sampling model in the pipeline: it needs path='cloud'")
         if not self.terrains:
             raise ValueError("terrains must name at least one terrain")
         names = [t.name for t in self.terrains]
@@ -187,7 +211,23 @@ class CampaignConfig:
                 "terrain_seed": self.terrain_seed, "lidar": asdict(self.lidar),
                 "hda": self.hda.to_record(), "lander": self.hda.lander_model.to_record(),
                 "position_sigma_m": self.position_sigma_m,
-                "attitude_sigma_rad": self.attitude_sigma_rad, "margins": list(self.margins)}
+                "attitude_sigma_rad": self.attitude_sigma_rad, "margins": list(self.margins),
+                "sensor": self.sensor, "path": self.path}
+
+    @property
+    def beam_config(self):
+        """The rosette scanner of ``sensor="beam"``: ``lidar``'s altitude, field of view,
+        return density (the square field's rays over the rosette's disc), range and
+        pointing noise, and tilt."""
+        from .beamlidar import BeamLidarConfig
+
+        L = self.lidar
+        return BeamLidarConfig(altitude_m=L.altitude_m, fov_rad=L.fov_rad,
+                               n_beams=max(16, int(round(L.samples ** 2 * math.pi / 4.0))),
+                               range_sigma_m=L.range_sigma_m,
+                               angle_sigma_rad=L.angle_sigma_rad if L.angle_sigma_rad > 0 else BeamLidarConfig().angle_sigma_rad,
+                               nadir_xy_m=L.nadir_xy_m, off_nadir_rad=L.off_nadir_rad,
+                               off_nadir_azimuth_rad=L.off_nadir_azimuth_rad)
 
 
 def _file_sha256(path: str) -> str:
@@ -243,7 +283,7 @@ def run_one(config: CampaignConfig, terrain_index: int, run: int,
     active = [p for p in policies if p.active]
     # one measurement for every margin: it carries the sampling model when one needs it
     hda = replace(config.hda, margin=active[0] if active else policies[0])
-    _, shot = simulate_single_shot(scen.dem, lidar, hda, rng)
+    shot = _measure(config, scen.dem, lidar, hda, rng, pos)
     fitted = shot.planes.fitted
     mean_slope = float(np.nanmean(shot.planes.slope_deg[fitted])) if fitted.any() else math.nan
     mean_rough = float(np.nanmean(shot.planes.roughness_m[fitted])) if fitted.any() else math.nan
@@ -252,6 +292,20 @@ def run_one(config: CampaignConfig, terrain_index: int, run: int,
         base = shot if pol == shot.config.margin else shot.with_margin(pol)
         out += _score(config, spec, scen, run, base, pol.label, pos, att, mean_slope, mean_rough)
     return out
+
+
+def _measure(config: CampaignConfig, dem, lidar: LidarConfig, hda: HdaConfig, rng, pos):
+    """One run's measurement through ``config.path`` (``CampaignConfig``)."""
+    if config.path == "simulator":
+        return simulate_single_shot(dem, lidar, hda, rng)[1]
+    if config.sensor == "lidar":
+        points = scan(dem, lidar, rng).points
+    else:
+        from .beamlidar import beam_scan
+
+        # the navigation error: the points are placed from where the lander believes it is
+        points = beam_scan(dem, config.beam_config, rng).points - np.array([pos[0], pos[1], 0.0])
+    return run_hda_points(points, hda, rng)
 
 
 def _score(config, spec, scen, run, base, margin, pos, att, mean_slope, mean_rough) -> list[dict]:
@@ -268,8 +322,10 @@ def _score(config, spec, scen, run, base, margin, pos, att, mean_slope, mean_rou
                "w_terrain": d.weights.get("terrain", 0.0), "w_dtnr": d.weights.get("dtnr", 0.0),
                "w_dtns": d.weights.get("dtns", 0.0), "true_slope_deg": math.nan,
                "true_max_deviation_m": math.nan, "true_safe": False,
-               "p_safe": math.nan, "orientation_deg": math.nan, "tilt_deg": math.nan, "clearance_m": math.nan,
+               "p_safe": math.nan, "p_geometry": math.nan, "p_unresolved": math.nan,
+               "orientation_deg": math.nan, "tilt_deg": math.nan, "clearance_m": math.nan,
                "height_sigma_m": math.nan, "lander_true_safe": False, "lander_true_safe_any": False,
+               "both_true_safe": False, "sensor": config.sensor, "path": config.path, "reason": d.reason or "",
                "lander_true_tilt_deg": math.nan, "lander_true_clearance_m": math.nan,
                "mean_slope_deg": mean_slope, "mean_roughness_m": mean_rough,
                "position_error_x_m": float(pos[0]), "position_error_y_m": float(pos[1]),
@@ -286,12 +342,15 @@ def _score(config, spec, scen, run, base, margin, pos, att, mean_slope, mean_rou
             ts = res.target_safety()
             rec.update({k: math.nan if ts[k] is None else float(ts[k])
                         for k in ("p_safe", "orientation_deg", "tilt_deg", "clearance_m", "height_sigma_m")})
+            fac = ts.get("p_safe_factors") or {}
+            rec.update({k: math.nan if fac.get(k) is None else float(fac[k]) for k in ("p_geometry", "p_unresolved")})
             # the same lander rule on the truth, without noise, in the orientation the lander chose
             # (calibration of P(safe): ``calibration``)
             o = None if ts["orientation_deg"] is None else math.radians(ts["orientation_deg"])
             lt = lander_truth(scen.dem, tx, ty, config.hda.lander_model, config.hda.psafe, o)
             rec.update(lander_true_safe=lt.safe, lander_true_safe_any=lt.safe_any,
-                       lander_true_tilt_deg=lt.tilt_deg, lander_true_clearance_m=lt.clearance_m)
+                       lander_true_tilt_deg=lt.tilt_deg, lander_true_clearance_m=lt.clearance_m,
+                       both_true_safe=bool(tt.safe) and bool(lt.safe))
         tm = res.timings_ms
         for k in ("scan", "regrid", "lmeds", "hazards", "psafe", "designation"):
             rec[f"t_{k}_ms"] = float(tm.get(k, math.nan))
@@ -582,7 +641,10 @@ def summarise(rows: list[dict], seed: int = 0) -> dict:
     ``safe_probability`` (Table 3.3) is the fraction of runs whose target lies in the
     safe zone; a ``no_safe_site`` run counts as not safe. ``rmse_m`` (Table 3.4) is over
     the runs that designated a target. ``true_safe_rate`` is the fraction of runs whose
-    touchdown is safe on the reference DEM. With several margin policies
+    touchdown is safe on the reference DEM by the declared footprint rule,
+    ``lander_true_safe_rate`` by the lander rule, ``both_true_safe_rate`` by both;
+    ``designated_safe_rate`` is the share of the designations (not of the runs) safe by
+    both. With several margin policies
     (``CampaignConfig.margins``) the records of each one but ``none`` are summarised
     under ``STRATEGY+margin:LABEL``; with one, under the strategy's name.
     """
@@ -606,6 +668,9 @@ def summarise(rows: list[dict], seed: int = 0) -> dict:
             n = len(sr)
             k_in = sum(bool(r["inside_safe_zone"]) for r in sr)
             k_true = sum(bool(r["true_safe"]) for r in sr)
+            k_lander = sum(bool(r.get("lander_true_safe", False)) for r in sr)
+            k_both = sum(bool(r.get("both_true_safe", False)) for r in sr)
+            n_ok = sum(r["status"] == "ok" for r in sr)
             d = np.array([r["distance_to_centre_m"] for r in sr if r["status"] == "ok"])
             rmse = float(np.sqrt(np.mean(d ** 2))) if d.size else math.nan
             out[t][s] = {
@@ -615,6 +680,12 @@ def summarise(rows: list[dict], seed: int = 0) -> dict:
                 "rmse_m": rmse,
                 "rmse_m_ci95": list(bootstrap_rmse(d, np.random.SeedSequence(seed, spawn_key=(ti, si)))),
                 "true_safe_rate": k_true / n, "true_safe_rate_ci95": list(wilson_interval(k_true, n)),
+                "lander_true_safe_rate": k_lander / n, "lander_true_safe_rate_ci95": list(wilson_interval(k_lander, n)),
+                "both_true_safe_rate": k_both / n, "both_true_safe_rate_ci95": list(wilson_interval(k_both, n)),
+                # of the designations (a no-safe-site answer is not a landing)
+                "n_designated": n_ok,
+                "designated_safe_rate": k_both / n_ok if n_ok else math.nan,
+                "designated_safe_rate_ci95": list(wilson_interval(k_both, n_ok)),
                 "mean_slope_deg": slope, "mean_roughness_m": rough,
             }
     return out
@@ -641,27 +712,30 @@ def _reliability(p: np.ndarray, y: np.ndarray, edges) -> dict:
             "calibrated": all(b["within_tolerance"] for b in judged) if judged else None}
 
 
-def calibration(rows: list[dict], edges=CALIBRATION_EDGES) -> dict:
+def calibration(rows: list[dict], edges=CALIBRATION_EDGES, rule: str = "lander") -> dict:
     """Does P(safe) mean what it says? Per terrain and over all of them.
 
     Every designation (any strategy) with a predicted ``p_safe`` is an event whose
-    outcome is ``lander_true_safe``: the lander rule on the reference DEM, without noise,
-    at the touchdown point (target plus navigation error) in the orientation the lander
-    chose. Reported: the reliability table (predicted P in ``edges`` bins against the
-    observed safe rate, its 95 % Wilson interval, and whether it lies within
-    ``CALIBRATION_TOLERANCE`` of the mean prediction where the bin holds at least
-    ``CALIBRATION_MIN_RUNS`` runs), the Brier score, and the fraction of ``psafe``
-    designations truly lander-safe (a ``no_safe_site`` run is not a designation; it is
-    counted in ``psafe_no_safe_site``). Give the rows of one margin policy (``finalise``
-    takes the campaign's first): each policy designates the same runs again.
+    outcome is the ground truth at the touchdown point (target plus navigation error) by
+    ``rule`` (``CALIBRATION_RULES``): ``"lander"`` (the lander rule on the reference DEM,
+    without noise, in the orientation the lander chose), ``"footprint"`` (the declared
+    footprint rule, ``truth.touchdown_truth``) or ``"both"``. Reported: the reliability
+    table (predicted P in ``edges`` bins against the observed safe rate, its 95 % Wilson
+    interval, and whether it lies within ``CALIBRATION_TOLERANCE`` of the mean prediction
+    where the bin holds at least ``CALIBRATION_MIN_RUNS`` designations), the Brier score,
+    and the fraction of ``psafe`` designations truly safe (a ``no_safe_site`` run is not
+    a designation; it is counted in ``psafe_no_safe_site``). Give the rows of one margin
+    policy (``finalise`` takes the campaign's first): each policy designates the same
+    runs again.
 
     Returns
     -------
     dict
         ``{terrain or "all": {"n", "brier", "mean_predicted", "observed", "bins": [...],
         "calibrated", "psafe": {"n", "true_safe", "rate", "rate_ci95", "no_safe_site"},
-        "by_strategy": {strategy: {"n", "brier", "mean_predicted", "observed"}}}}``
+        "by_strategy": {strategy: {"n", "brier", "mean_predicted", "observed", "bins", "calibrated"}}}}``
     """
+    col = CALIBRATION_RULES[one_of("rule", rule, tuple(CALIBRATION_RULES))]
     out = {}
     terrains = list(dict.fromkeys(r["terrain"] for r in rows))
     for t in terrains + ["all"]:
@@ -669,20 +743,22 @@ def calibration(rows: list[dict], edges=CALIBRATION_EDGES) -> dict:
         ev = [r for r in tr if r["status"] == "ok" and r.get("p_safe") is not None
               and math.isfinite(r["p_safe"])]
         p = np.array([r["p_safe"] for r in ev], dtype=float)
-        y = np.array([bool(r["lander_true_safe"]) for r in ev], dtype=float)
+        y = np.array([bool(r.get(col, False)) for r in ev], dtype=float)
         rec = _reliability(p, y, edges)
         ps = [r for r in tr if r["strategy"] == "psafe"]
         ok = [r for r in ps if r["status"] == "ok"]
-        k = sum(bool(r["lander_true_safe"]) for r in ok)
+        k = sum(bool(r.get(col, False)) for r in ok)
         rec["psafe"] = {"n": len(ok), "true_safe": k, "rate": k / len(ok) if ok else math.nan,
                         "rate_ci95": list(wilson_interval(k, len(ok))),
                         "no_safe_site": len(ps) - len(ok)}
         rec["by_strategy"] = {}
         for st in dict.fromkeys(r["strategy"] for r in ev):
             sp = np.array([r["p_safe"] for r in ev if r["strategy"] == st])
-            sy = np.array([bool(r["lander_true_safe"]) for r in ev if r["strategy"] == st], dtype=float)
-            rec["by_strategy"][st] = {"n": int(sp.size), "brier": float(np.mean((sp - sy) ** 2)),
-                                      "mean_predicted": float(sp.mean()), "observed": float(sy.mean())}
+            sy = np.array([bool(r.get(col, False)) for r in ev if r["strategy"] == st], dtype=float)
+            rel = _reliability(sp, sy, edges)
+            rec["by_strategy"][st] = {k2: rel[k2] for k2 in ("n", "brier", "mean_predicted", "observed", "bins",
+                                                             "calibrated")}
+        rec["rule"] = rule
         out[t] = rec
     return out
 
@@ -705,11 +781,15 @@ def finalise(config: CampaignConfig, out_dir: str, *, elapsed_s: float = math.na
         pq.write_table(table, tmp)
     summary = summarise(rows, config.seed)
     # one margin policy's designations (the first): the others are the same runs again
-    calib = calibration([r for r in rows if r.get("margin", config.margins[0]) == config.margins[0]])
+    first = [r for r in rows if r.get("margin", config.margins[0]) == config.margins[0]]
+    calib = calibration(first)
+    calib_rules = {rule: calibration(first, rule=rule) for rule in CALIBRATION_RULES}
     meta = {"runs_per_terrain": config.runs, "strategies": list(config.strategies),
-            "seed": config.seed, "computed_this_call": computed, "elapsed_s": elapsed_s}
+            "seed": config.seed, "computed_this_call": computed, "elapsed_s": elapsed_s,
+            "sensor": config.sensor, "path": config.path}
     write_json(os.path.join(out_dir, "summary.json"),
-               nan_to_none({"campaign": meta, "terrains": summary, "calibration": calib}))
+               nan_to_none({"campaign": meta, "terrains": summary, "calibration": calib,
+                            "calibration_by_rule": calib_rules}))
     scenarios = {t.name: build_scenario(t, config.terrain_seed) for t in config.terrains}
     write_report(out_dir, summary, rows, scenarios, config, calibration=calib)
     return summary

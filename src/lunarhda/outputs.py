@@ -31,7 +31,10 @@ MAPS = {
 
 #: maps written when the result has them (P(safe) was computed: ``HdaResult.safety``)
 PSAFE_MAPS = {
-    "p_safe.tif": ("p_safe", "lander P(safe), best orientation (0 where unknown)", "1"),
+    "p_safe.tif": ("p_safe", "P(safe): lander x footprint rule x unresolved rocks, best orientation "
+                             "(0 where unknown)", "1"),
+    "p_unresolved.tif": ("assessment.unresolved.p", "P(no rock the sampling leaves unresolved breaks the "
+                                                    "lander or the footprint rule)", "1"),
     "height_sigma.tif": ("height_sigma_m", "per-node height sigma of the DEM (nodata where unknown)", "metre"),
 }
 
@@ -48,8 +51,10 @@ def write_maps(stage: OutputDir, res) -> list[str]:
         write_geotiff(stage.file(name), res.dem, _get(res, attr), description=desc, units=units)
     names = list(MAPS)
     for name, (attr, desc, units) in PSAFE_MAPS.items():
+        if res.safety is None or (attr.startswith("assessment.") and res.assessment is None):
+            continue
         value = _get(res, attr)
-        if value is not None and res.safety is not None:
+        if value is not None:
             value = np.where(np.isfinite(value), value, np.nan)   # an unknown sigma is nodata
             write_geotiff(stage.file(name), res.dem, value, description=desc, units=units)
             names.append(name)

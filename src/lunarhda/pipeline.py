@@ -43,8 +43,10 @@ from .margins import MarginPolicy, margin_maps, parse_margin
 from .planes import PlaneFitConfig, SmoothPlanes, fit_planes
 from .psafe import LanderSafety, PsafeConfig, lander_safety
 from .regrid import Regridded, estimate_gsd, grid_for_points, grid_for_scan, regrid
+from .safety import SiteSafety, assess_sites
 from .sampling import NOISE_MODELS, EmpiricalNoise, Sampling, SamplingModel, vertical_noise
 from .terrain import Dem
+from .unresolved import RockModel
 
 __all__ = ["HdaConfig", "HdaResult", "run_hda", "run_hda_points", "simulate_single_shot",
            "dem_as_points", "MIN_POINTS", "MAX_CELLS", "BYTES_PER_CELL", "check_grid", "check_span",
@@ -53,6 +55,9 @@ __all__ = ["HdaConfig", "HdaResult", "run_hda", "run_hda_points", "simulate_sing
 
 #: ``HdaConfig.noise``: where the per-node height sigma comes from (module docstring)
 NOISE_CHOICES = ("auto", "empirical", "none")
+
+#: ``min_psafe="auto"``: every strategy refuses sites below this P(safe) (README, "P(safe)")
+MIN_PSAFE_AUTO = 0.95
 
 MIN_POINTS = 16  # fewer points than a 4 x 4 grid cannot hold a footprint window and a margin
 #: default size guard: about 7 GB of maps at ``BYTES_PER_CELL``, well inside a 24 GB machine
@@ -107,13 +112,19 @@ class HdaConfig:
         Declared height sigma of every input sample (a DEM's nodes, or each return of a
         point cloud without a sensor model); used by ``noise="auto"``. A per-node array
         for a DEM goes to ``run_hda(..., height_sigma_m=...)``.
-    min_psafe : float or None
-        Any strategy refuses cells whose P(safe) is below this (0..1).
+    min_psafe : float, "auto" or None
+        Any strategy refuses cells whose P(safe) is below this (0..1); ``"auto"``
+        (default) is ``MIN_PSAFE_AUTO`` whenever P(safe) is computed (every strategy: a
+        site that cannot be certified is not designated) and nothing with
+        ``noise="none"`` (the thesis pipeline alone); None: no threshold.
     psafe_margin : float
         ``psafe`` strategy: sites within this of the largest P(safe) are ranked by the
         integrated cost (``designation`` module docstring).
     sampling : SamplingModel
         Interpolation term of the sampling model (``relief_slope``).
+    rock_model : RockModel
+        What P(safe) assumes about rocks the grid cannot resolve (``lunarhda.unresolved``:
+        abundance estimated from the map by default, or declared).
     """
 
     planes: PlaneFitConfig = PlaneFitConfig()
@@ -130,9 +141,10 @@ class HdaConfig:
     psafe: PsafeConfig = PsafeConfig()
     noise: str = "auto"
     height_sigma_m: float | None = None
-    min_psafe: float | None = None
+    min_psafe: float | str | None = "auto"
     psafe_margin: float = PSAFE_MARGIN
     sampling: SamplingModel = SamplingModel()
+    rock_model: RockModel = RockModel()
 
     def __post_init__(self):
         strat = get_strategy(self.strategy)
@@ -147,10 +159,14 @@ class HdaConfig:
             non_negative("height_sigma_m", self.height_sigma_m)
             if not np.isfinite(self.height_sigma_m):
                 raise ValueError(f"height_sigma_m must be finite, got {self.height_sigma_m!r}")
-        if self.min_psafe is not None:
+        if isinstance(self.min_psafe, str):
+            one_of("min_psafe", self.min_psafe, ("auto",))
+        elif self.min_psafe is not None:
             in_range("min_psafe", self.min_psafe, 0.0, 1.0)
         in_range("psafe_margin", self.psafe_margin, 0.0, 1.0)
-        if self.noise == "none" and (strat.rank == "p_safe" or self.min_psafe is not None):
+        if not isinstance(self.rock_model, RockModel):
+            raise TypeError(f"rock_model must be a RockModel, got {type(self.rock_model).__name__}")
+        if self.noise == "none" and (strat.rank == "p_safe" or self.min_psafe_value is not None):
             raise ValueError(f"{'strategy ' + repr(strat.name) if strat.rank == 'p_safe' else 'min_psafe'} "
                              "needs P(safe), which noise='none' turns off")
         one_of("distance_form", self.distance_form, DISTANCE_FORMS)
@@ -189,9 +205,17 @@ class HdaConfig:
                                     self.thresholds.roughness_m)
 
     @property
+    def min_psafe_value(self) -> float | None:
+        """The threshold in force: ``min_psafe``, with ``"auto"`` resolved (module docstring)."""
+        if self.min_psafe == "auto":
+            return None if self.noise == "none" else MIN_PSAFE_AUTO
+        return self.min_psafe
+
+    @property
     def needs_psafe(self) -> bool:
-        """The designation itself needs P(safe) (the ``psafe`` strategy or ``min_psafe``)."""
-        return get_strategy(self.strategy).rank == "p_safe" or self.min_psafe is not None
+        """The designation itself needs P(safe) (the ``psafe`` strategy or an explicit ``min_psafe``)."""
+        return get_strategy(self.strategy).rank == "p_safe" or (self.min_psafe is not None
+                                                                 and self.min_psafe != "auto")
 
     def to_record(self) -> dict:
         """The ``parameters`` fields of ``result.json`` (names fixed: other tools read them)."""
@@ -206,7 +230,9 @@ class HdaConfig:
             "clear_footprint": self.clear_footprint,
             "lmeds": self.planes.to_record(),
             "margin": self.margin.to_record(),
-            "min_psafe": self.min_psafe,
+            "min_psafe": self.min_psafe_value,
+            "min_psafe_rule": "auto" if self.min_psafe == "auto" else "declared",
+            "rock_model": self.rock_model.to_record(),
             "psafe_margin": self.psafe_margin,
             "noise": self.noise,
             "height_sigma_m": self.height_sigma_m,
@@ -257,6 +283,9 @@ class HdaResult:
         The sampling model's parts when the sigma came from a regrid.
     noise : str
         Where the sigma came from, in words (or why there is none).
+    assessment : SiteSafety or None
+        P(safe) whole: the lander and footprint-rule factors on the DEM times the
+        unresolved-rock factor (``lunarhda.safety``); ``p_safe`` is its product.
     """
 
     dem: Dem
@@ -276,10 +305,14 @@ class HdaResult:
     height_sigma: np.ndarray | None = None
     sampling: Sampling | None = None
     noise: str = "none"
+    assessment: SiteSafety | None = None
 
     @property
     def p_safe(self) -> np.ndarray | None:
-        """(rows, cols) P(safe) of the lander's best orientation (0 where unknown), or None."""
+        """(rows, cols) P(safe) (0 where unknown), or None: ``P_geometry x P_unresolved``
+        (``lunarhda.safety``)."""
+        if self.assessment is not None:
+            return self.assessment.p_safe
         return None if self.safety is None else self.safety.p_safe
 
     @property
@@ -292,7 +325,8 @@ class HdaResult:
         ``clearance_m``, ``lander_safe`` (deterministic verdict), ``height_sigma_m``
         (None where not defined or no target)."""
         d = self.designation
-        keys = ("p_safe", "orientation_deg", "tilt_deg", "clearance_m", "lander_safe", "height_sigma_m")
+        keys = ("p_safe", "orientation_deg", "tilt_deg", "clearance_m", "lander_safe", "height_sigma_m",
+                "p_safe_factors")
         out = dict.fromkeys(keys)
         if not d.ok:
             return out
@@ -301,6 +335,10 @@ class HdaResult:
             o = at["orientation_deg"]
             out.update(p_safe=at["p_safe"], orientation_deg=None if o is None else round(o, 9), tilt_deg=at["tilt_deg"],
                        clearance_m=at["clearance_m"], lander_safe=at["safe"])
+        if self.assessment is not None:
+            fac = self.assessment.at(d.row, d.col)
+            out["p_safe"] = fac.pop("p_safe")
+            out["p_safe_factors"] = fac
         if self.height_sigma is not None:
             v = float(self.height_sigma[d.row, d.col])
             out["height_sigma_m"] = v if np.isfinite(v) else None
@@ -322,7 +360,7 @@ class HdaResult:
         if cfg.needs_psafe and self.safety is None:
             raise ValueError(f"strategy {strategy!r} needs P(safe), which this result does not have "
                              f"({self.noise})")
-        des = _designate(self.dem, self.planes, maps, cfg, self.safety)
+        des = _designate(self.dem, self.planes, maps, cfg, self.assessment)
         t2 = time.perf_counter()
         tm = dict(self.timings_ms, hazards=1e3 * (t1 - t0), designation=1e3 * (t2 - t1))
         return replace(self, maps=maps, designation=des, config=cfg, timings_ms=tm)
@@ -341,10 +379,35 @@ class HdaResult:
                                   None if self.detection is None else self.detection.geometry, self.planes)
         maps = _maps(self.planes, self.dem.cell_size_m, cfg, margins)
         t1 = time.perf_counter()
-        des = _designate(self.dem, self.planes, maps, cfg, self.safety)
+        assessment = self.assessment
+        if self.safety is not None:
+            # the rock map changed: so did the detections the unresolved factor counts
+            assessment = assess_sites(self.dem, self.height_sigma, self.planes, maps, self.safety, cfg, self.regridded)
         t2 = time.perf_counter()
-        tm = dict(self.timings_ms, hazards=1e3 * (t1 - t0), designation=1e3 * (t2 - t1))
-        return replace(self, maps=maps, designation=des, config=cfg, timings_ms=tm, detection=det)
+        des = _designate(self.dem, self.planes, maps, cfg, assessment)
+        t3 = time.perf_counter()
+        tm = dict(self.timings_ms, hazards=1e3 * (t1 - t0), designation=1e3 * (t3 - t2))
+        if self.safety is not None:
+            tm["psafe_unresolved"] = 1e3 * (t2 - t1)
+        return replace(self, maps=maps, designation=des, config=cfg, timings_ms=tm, detection=det,
+                       assessment=assessment)
+
+    def with_rock_model(self, rock_model) -> "HdaResult":
+        """The same measurement with another ``RockModel`` (or its command-line text:
+        ``auto``, an abundance): the unresolved-rock factor, P(safe) and the designation
+        again (planes and maps are reused)."""
+        rm = rock_model if isinstance(rock_model, RockModel) else RockModel(rock_model)
+        cfg = replace(self.config, rock_model=rm)
+        if self.safety is None:
+            return replace(self, config=cfg)
+        t0 = time.perf_counter()
+        assessment = assess_sites(self.dem, self.height_sigma, self.planes, self.maps, self.safety, cfg,
+                                  self.regridded)
+        t1 = time.perf_counter()
+        des = _designate(self.dem, self.planes, self.maps, cfg, assessment)
+        t2 = time.perf_counter()
+        tm = dict(self.timings_ms, psafe_unresolved=1e3 * (t1 - t0), designation=1e3 * (t2 - t1))
+        return replace(self, designation=des, config=cfg, timings_ms=tm, assessment=assessment)
 
     def to_crs(self, x_m: float, y_m: float) -> tuple[float, float]:
         """Grid coordinates (m) to the output CRS's units."""
@@ -375,6 +438,7 @@ class HdaResult:
                      "row_axis": "y increases with row; node (r, c) at (x0 + c*gsd, y0 + r*gsd), metres"},
             "crs": _crs_record(self.dem),
             "n_eligible_cells": d.n_eligible,
+            "reason": d.reason,
             "n_unknown_cells": int(self.maps.unknown.sum()),
             "n_rock_cells": int((self.maps.rocks & ~self.maps.unknown).sum()),
             "n_slant_cells": int((self.maps.slants & ~self.maps.unknown).sum()),
@@ -410,12 +474,17 @@ class HdaResult:
         rec = {"noise": self.noise, "p_safe_computed": self.safety is not None}
         if sig is not None:
             fin = sig[np.isfinite(sig)]
+            if self.sampling is not None:
+                rec["relief_slope"] = self.sampling.model.relief_slope
             rec["height_sigma_m"] = ({"median": float(np.median(fin)), "p95": float(np.percentile(fin, 95)),
                                       "max": float(fin.max())} if fin.size else None)
         if self.safety is not None:
             rec["orientations_deg"] = [float(v) for v in np.rad2deg(self.safety.orientations_rad)]
-            rec["n_cells_p_safe_positive"] = int((self.safety.p_safe > 0).sum())
+            rec["n_cells_p_safe_positive"] = int((self.p_safe > 0).sum())
             rec["n_cells_lander_safe"] = int(self.safety.safe.sum())
+        if self.assessment is not None:
+            rec.update(self.assessment.to_record())
+            rec["p_safe"] = "P_lander x P_footprint x P_unresolved (lunarhda.safety)"
         return rec
 
     def to_xarray(self):
@@ -464,10 +533,21 @@ def _detection(dem: Dem, config: HdaConfig, regridded, geometry: SamplingGeometr
 
 
 def _designate(dem: Dem, planes: SmoothPlanes, maps: HazardMaps, cfg: HdaConfig,
-               safety: LanderSafety | None) -> Designation:
-    return designate(dem, planes, maps, clear_footprint=cfg.clear_footprint,
-                     p_safe=None if safety is None else safety.p_safe, min_psafe=cfg.min_psafe,
-                     psafe_margin=cfg.psafe_margin)
+               assessment: SiteSafety | None) -> Designation:
+    thr = cfg.min_psafe_value if assessment is not None else None
+    if assessment is None and cfg.min_psafe == "auto" and cfg.noise != "none":
+        # no P(safe) to certify a site with: the honest answer is that none is certified
+        des = designate(dem, planes, maps, clear_footprint=cfg.clear_footprint, psafe_margin=cfg.psafe_margin)
+        return replace(des, status="no_safe_site", x_m=None, y_m=None, z_m=None, row=None, col=None, cost=None,
+                       slope_deg=None, roughness_m=None, n_eligible=0,
+                       reason="P(safe) could not be computed, so no site can be certified: give the sensor's "
+                              "noise (--height-sigma) or designate without it (--min-psafe none)")
+    des = designate(dem, planes, maps, clear_footprint=cfg.clear_footprint,
+                    p_safe=None if assessment is None else assessment.p_safe, min_psafe=thr,
+                    psafe_margin=cfg.psafe_margin)
+    if not des.ok and des.best_cell is not None and thr is not None:
+        des = replace(des, reason=assessment.explain(*des.best_cell, thr))
+    return des
 
 
 def check_grid(shape: tuple[int, int], cell_size_m: float, config: "HdaConfig") -> None:
@@ -583,8 +663,11 @@ def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, pro
                 f"P(safe) is 0 everywhere: the lander {lan.name!r} ({lan.extent_m:g} m across) fits at no site "
                 f"of the {dem.shape[0] * dem.cell_size_m:g} x {dem.shape[1] * dem.cell_size_m:g} m map with "
                 f"every node under it known",)
+    assessment = None
+    if safety is not None:
+        assessment = assess_sites(dem, sig, planes, maps, safety, config, regridded)
     t3 = time.perf_counter()
-    des = _designate(dem, planes, maps, config, safety)
+    des = _designate(dem, planes, maps, config, assessment)
     t4 = time.perf_counter()
     timings.update(lmeds=1e3 * (t1 - t0), hazards=1e3 * (t2 - t1))
     if sig is not None:
@@ -593,7 +676,7 @@ def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, pro
     warns = (tuple(warnings) + tuple(resolution_warnings(dem.cell_size_m, config))
              + tuple(det.warnings(config.margin.label)) + tuple(sig_warn))
     return HdaResult(dem, regridded, planes, maps, des, config, timings, dict(source or {}), level,
-                     level_report, z_unit_m, warns, det, safety, sig, samp, noise)
+                     level_report, z_unit_m, warns, det, safety, sig, samp, noise, assessment)
 
 
 def _no_sigma(config: HdaConfig, why: str):

@@ -121,8 +121,10 @@ def _panels(result, reference: Dem | None, points, safe_zone):
             vmin=0, vmax=1, safe_zone=safe_zone, designation=des)),
     ]
     if getattr(result, "safety", None) is not None:
+        what = ("P(safe): geometry x unresolved rocks" if getattr(result, "assessment", None) is not None
+                else "Lander P(safe)")
         out.append(("p_safe", "P(safe)", lambda ax: plot_map(
-            ax, dem, result.safety.p_safe, f"Lander P(safe) ({result.safety.lander.name})", "P(safe) [-]",
+            ax, dem, result.p_safe, f"{what} ({result.safety.lander.name})", "P(safe) [-]",
             cmap="RdYlGn", vmin=0, vmax=1, safe_zone=safe_zone, designation=des)))
     return out
 

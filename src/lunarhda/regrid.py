@@ -7,7 +7,8 @@ import numpy as np
 
 from ._validate import as_points, positive, positive_int
 from .core.regrid import splat_bilinear
-from .sampling import NOISE_MODELS, Sampling, SamplingModel, sampling_from_moments, splat_with_noise
+from .sampling import (NOISE_MODELS, EmpiricalNoise, Sampling, SamplingModel, relief_map, sampling_from_moments,
+                       splat_with_noise)
 from .terrain import Dem
 
 __all__ = ["Regridded", "regrid", "grid_for_points", "grid_for_scan", "estimate_gsd"]
@@ -31,6 +32,9 @@ class Regridded:
     sampling : Sampling or None
         Per-node height sigma and return counts (``lunarhda.sampling``); None unless
         ``regrid`` was given a noise model.
+    points_xy : (N, 2) float array or None, m
+        The returns' horizontal positions (where the sampling actually put them: the
+        unresolved-rock model plants its rocks among them, ``lunarhda.unresolved``).
     """
 
     dem: Dem
@@ -38,6 +42,7 @@ class Regridded:
     n_used: int
     n_outside: int
     sampling: Sampling | None = None
+    points_xy: np.ndarray | None = None
 
     @property
     def height_sigma_m(self) -> np.ndarray | None:
@@ -125,15 +130,33 @@ def regrid(points: np.ndarray, gsd_m: float, origin_m: tuple[float, float],
     cols = positive_int("shape[1]", shape[1], 2)
     x0, y0 = float(origin_m[0]), float(origin_m[1])
     samp = None
+    # the returns' local-plane fields (sigma, relief) serve the empirical noise and the
+    # estimated relief slope alike: computed once
+    fields = None
+    local = isinstance(noise, EmpiricalNoise) and noise.method == "localplane"
+    if noise is not None and (local or sampling_model.relief_slope == "auto"):
+        try:
+            fields = (noise if local else EmpiricalNoise()).local_fields(pts)
+        except ValueError:
+            if local:
+                raise
     if noise is None:
         E, W, used = splat_bilinear(pts, x0, y0, s, rows, cols)
     elif isinstance(noise, NOISE_MODELS):
-        E, W, used, M, desc = splat_with_noise(pts, noise, x0, y0, s, rows, cols)
+        E, W, used, M, desc = splat_with_noise(pts, noise, x0, y0, s, rows, cols,
+                                               None if not local else fields[0])
     else:
         raise TypeError(f"noise must be None or one of {', '.join(c.__name__ for c in NOISE_MODELS)}, "
                         f"got {type(noise).__name__}")
     with np.errstate(invalid="ignore", divide="ignore"):
         Z = np.where(W > 0.0, E / np.where(W > 0.0, W, 1.0), np.nan)
     if noise is not None:
-        samp = sampling_from_moments(Z, W, M, s, sampling_model, desc)
-    return Regridded(Dem(Z, s, origin_m, crs, crs_unit_m), W, int(used), int(pts.shape[0] - used), samp)
+        rmap = None
+        if sampling_model.relief_slope == "auto":
+            rmap = relief_map(pts, x0, y0, s, rows, cols, None if fields is None else fields[1])
+            known = W > 0
+            med = float(np.median(rmap[known])) if known.any() else float("nan")
+            desc = f"{desc}; relief slope {med:.3g} (median) estimated from the returns"
+        samp = sampling_from_moments(Z, W, M, s, sampling_model, desc, rmap)
+    return Regridded(Dem(Z, s, origin_m, crs, crs_unit_m), W, int(used), int(pts.shape[0] - used), samp,
+                     np.ascontiguousarray(pts[:, :2]))

@@ -63,6 +63,7 @@ no ``sigma_Z`` is computed.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,7 +73,8 @@ from .core.regrid import MOM_C, MOM_N, MOM_W2, N_MOMENTS, splat_moments
 from .core.sampling import node_sigma
 
 __all__ = ["RayNoise", "SensorNoise", "EmpiricalNoise", "SamplingModel", "Sampling",
-           "point_covariance", "splat_with_noise", "sampling_from_moments", "surface_normals",
+           "point_covariance", "splat_with_noise", "sampling_from_moments", "surface_normals", "relief_map",
+           "estimate_relief_slope",
            "NOISE_MODELS", "vertical_noise"]
 
 
@@ -220,32 +222,198 @@ class SensorNoise:
 class EmpiricalNoise:
     """One height sigma for a whole cloud, estimated from the returns themselves.
 
-    Each return's residual to the bilinear DEM it helped build,
-    ``r_i = z_i - Z(x_i, y_i)``, is divided by ``sqrt(1 - h_i)`` with the leverage
+    ``method="localplane"`` (default): each return against the least-squares plane of its
+    ``neighbours`` nearest returns (horizontally), ``r_i = z_i - plane_i(x_i, y_i)``,
+    divided by ``sqrt(1 + h_i)`` with ``h_i`` the plane's leverage at the return (the
+    plane's own error); sigma is 1.4826 times the median ``|r_i|`` over the returns whose
+    plane is no steeper than ``max_slope_deg`` (the ground a lander could use: steep
+    faces, where range walk and footprint smear are largest, do not speak for it). The
+    median is not moved by rocks or outliers (they are a few per cent of the returns);
+    relief between neighbouring returns counts as noise, so it errs large on ground that
+    is rough at the return spacing (about 3 times the sensor's noise on the ``rough``
+    terrain, within 25 % on the others, both sensor models). Independent of the grid.
+
+    ``method="residuals"``: each return's residual to the bilinear DEM it helped build,
+    ``r_i = z_i - Z(x_i, y_i)``, divided by ``sqrt(1 - h_i)`` with the leverage
     ``h_i = sum_k w_ik^2 / W_k`` (a return alone on its nodes has ``h = 1`` and says
     nothing about noise); sigma is 1.4826 times the median absolute standardised residual
-    over returns with ``h_i <= max_leverage`` (robust to rocks and outliers). Sub-cell
-    relief counts as noise, so the estimate errs large.
+    over returns with ``h_i <= max_leverage``. The pipeline's estimator before the
+    local planes; it reads the grid's sub-cell relief as noise (4 times the sensor's
+    noise on ``rough``). A variogram nugget (pairs of returns, extrapolated to zero
+    distance) was tried and left out: from 0.5 to 4.5 times the truth on our terrains.
 
     Parameters
     ----------
     min_points : int
         Fewest informative returns accepted (else ``ValueError``: give a sensor model).
     max_leverage : float
-        Returns above this leverage are left out.
+        ``residuals``: returns above this leverage are left out.
+    method : {"localplane", "residuals"}
+    neighbours : int
+        ``localplane``: returns in each local plane (>= 4).
+    max_slope_deg : float
+        ``localplane``: steeper local planes are left out (unless fewer than
+        ``min_points`` remain, when all are used).
+    max_points : int
+        ``localplane``: at most this many returns (an even subsample).
+    block_m : float or None
+        ``localplane``: the sigma is estimated per block of this size (None: 4 m or 4
+        return spacings, whichever is larger) from the returns in it and its eight
+        neighbours, so that rough ground and a smooth patch beside it each get their own
+        (never below half the cloud's own); 0: one sigma for the cloud.
     """
 
     min_points: int = 20
     max_leverage: float = 0.8
+    method: str = "localplane"
+    neighbours: int = 5
+    max_slope_deg: float = 15.0
+    max_points: int = 60_000
+    block_m: float | None = None
 
     def __post_init__(self):
         positive_int("min_points", self.min_points, 3)
         if not 0.0 < float(self.max_leverage) < 1.0:
             raise ValueError(f"max_leverage must be in (0, 1), got {self.max_leverage!r}")
+        if self.method not in ("localplane", "residuals"):
+            raise ValueError(f"unknown EmpiricalNoise method {self.method!r}; choose one of 'localplane', "
+                             "'residuals'")
+        positive_int("neighbours", self.neighbours, 4)
+        if not 0.0 < float(self.max_slope_deg) < 90.0:
+            raise ValueError(f"max_slope_deg must be in (0, 90), got {self.max_slope_deg!r}")
+        positive_int("max_points", self.max_points, 100)
+        if self.block_m is not None:
+            non_negative("block_m", self.block_m)
 
     def estimate(self, points: np.ndarray, E: np.ndarray, W: np.ndarray, x0: float, y0: float,
                  s: float) -> float:
-        """Robust height sigma (m) of ``points`` against the DEM ``E / W`` they built."""
+        """Robust height sigma (m) of ``points`` (``E``, ``W``: the DEM they built, for
+        ``residuals``)."""
+        if self.method == "localplane":
+            return float(np.median(self.point_sigmas(points)))
+        return self._residuals(points, E, W, x0, y0, s)
+
+    def point_sigmas(self, points: np.ndarray) -> np.ndarray:
+        """``localplane``: a height sigma per return (m, (N,)): the robust scale of the
+        local-plane residuals in the return's block and its neighbours (``block_m``)."""
+        return self.local_fields(points)[0]
+
+    def local_fields(self, points: np.ndarray):
+        """Per return: the height sigma (m) and the relief slope (``estimate_relief_slope``,
+        block by block), ``(sigma (N,), relief (N,))``. A block's estimate pools it with its
+        eight neighbours (at least 12 returns, else the cloud's own); the sigma is never
+        below half the cloud's, the relief within ``[RELIEF_MIN, RELIEF_MAX]``."""
+        pts = np.asarray(points, dtype=float)
+        sub = np.arange(pts.shape[0])
+        if pts.shape[0] > self.max_points:
+            sub = np.linspace(0, pts.shape[0] - 1, self.max_points).astype(np.int64)
+        (r5, r12), keep, spacing, (m5, m12) = self._localplane(pts[sub], ks=(self.neighbours, 12))
+        if keep.sum() < self.min_points:
+            keep = np.ones_like(keep)
+
+        def sigma(ix):
+            return 1.4826 * float(np.median(np.abs(r5[ix])))
+
+        def relief(ix):
+            v1 = (1.4826 * float(np.median(np.abs(r5[ix])))) ** 2
+            v2 = (1.4826 * float(np.median(np.abs(r12[ix])))) ** 2
+            d1, d2 = float(np.median(m5[ix])), float(np.median(m12[ix]))
+            g = math.sqrt(max(v2 - v1, 0.0) / (d2 - d1)) if d2 > d1 else RELIEF_DEFAULT
+            return min(max(g, RELIEF_MIN), RELIEF_MAX)
+
+        allk = np.flatnonzero(keep)
+        glob_s, glob_g = sigma(allk), relief(allk)
+        B = self.block_m if self.block_m is not None else max(4.0, 4.0 * spacing)
+        if B == 0:
+            return np.full(pts.shape[0], glob_s), np.full(pts.shape[0], glob_g)
+        xy = pts[sub][keep, :2]
+        lo = pts[:, :2].min(axis=0)
+        ij = np.floor((xy - lo) / B).astype(np.int64)
+        nx, ny = (int(v) + 1 for v in np.floor((pts[:, :2].max(axis=0) - lo) / B))
+        key = ij[:, 1] * nx + ij[:, 0]
+        nb = nx * ny
+        cnt = np.bincount(key, minlength=nb).astype(float)
+        med = {name: _block_median(key, v, nb) for name, v in
+               (("r5", np.abs(r5[keep])), ("r12", np.abs(r12[keep])), ("m5", m5[keep]), ("m12", m12[keep]))}
+        # pool each block with its eight neighbours: the count-weighted mean of their medians
+        from scipy import ndimage
+
+        def pooled(v):
+            w = np.where(np.isfinite(v), cnt, 0.0).reshape(ny, nx)
+            num = ndimage.uniform_filter(np.where(np.isfinite(v), v, 0.0).reshape(ny, nx) * w, 3, mode="constant")
+            den = ndimage.uniform_filter(w, 3, mode="constant")
+            return num, den * 9.0
+
+        (n5, w9), (n12, _), (nm5, _), (nm12, _) = (pooled(med[k]) for k in ("r5", "r12", "m5", "m12"))
+        enough = w9 >= 12
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a5, a12, d5, d12 = (np.where(enough, v / (w9 / 9.0), np.nan) for v in (n5, n12, nm5, nm12))
+        sig = np.where(enough, 1.4826 * a5, glob_s)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g2 = np.maximum((1.4826 * a12) ** 2 - (1.4826 * a5) ** 2, 0.0) / (d12 - d5)
+        rel = np.where(enough & (d12 > d5), np.sqrt(np.where(np.isfinite(g2), g2, 0.0)), glob_g)
+        rel = np.clip(rel, RELIEF_MIN, RELIEF_MAX)
+        sig = np.maximum(sig, 0.5 * glob_s)
+        pij = np.clip(np.floor((pts[:, :2] - lo) / B).astype(np.int64), 0, [nx - 1, ny - 1])
+        return sig[pij[:, 1], pij[:, 0]], rel[pij[:, 1], pij[:, 0]]
+
+    def _localplane(self, pts, ks: tuple[int, ...] | None = None):
+        """Standardised local-plane residuals for each neighbour count of ``ks`` (default
+        ``(neighbours,)``), the gentle mask, the median spacing and, per ``k``, the
+        neighbours' mean squared distance per return.
+
+        The gentle mask reads the slope of a 12-neighbour plane: a plane through a few
+        close, noisy neighbours is steep by noise alone, and leaving those out would leave
+        out the large residuals with them.
+        """
+        from scipy.spatial import cKDTree
+
+        ks = (self.neighbours,) if ks is None else tuple(ks)
+        kq = max(max(ks), 12)
+        if pts.shape[0] < max(self.min_points, kq + 1):
+            raise ValueError(f"cannot estimate the noise from the points: only {pts.shape[0]} returns "
+                             f"(need {max(self.min_points, kq + 1)}); give a sensor model (SensorNoise) instead")
+        dist, idx = cKDTree(pts[:, :2]).query(pts[:, :2], kq + 1)
+        spacing = float(np.median(dist[:, 1]))
+
+        def fit(k, good=None):
+            nb = pts[idx[:, 1:k + 1]]                                          # (N, k, 3)
+            w = np.ones(nb.shape[:2]) if good is None else good[idx[:, 1:k + 1]].astype(float)
+            dx = nb[:, :, 0] - pts[:, None, 0]
+            dy = nb[:, :, 1] - pts[:, None, 1]
+            X = np.stack([np.ones_like(dx), dx, dy], axis=-1)                  # (N, k, 3)
+            A = np.einsum("nk,nki,nkj->nij", w, X, X)
+            bz = np.einsum("nk,nki,nk->ni", w, X, nb[:, :, 2])
+            det = np.linalg.det(A)
+            scale = np.einsum("nii->n", A) ** 3
+            ok = (np.abs(det) > 1e-10 * np.maximum(scale, 1e-300)) & (w.sum(axis=1) >= 4)
+            inv = np.zeros_like(A)
+            inv[ok] = np.linalg.inv(A[ok])
+            beta = np.einsum("nij,nj->ni", inv, bz)
+            r = np.where(ok, (pts[:, 2] - beta[:, 0]) / np.sqrt(1.0 + np.abs(inv[:, 0, 0])), 0.0)
+            return r, ok, beta, np.sum(w * (dx * dx + dy * dy), axis=1) / np.maximum(w.sum(axis=1), 1.0)
+
+        # a first pass finds the returns far off their neighbours' plane (a rock, an outlier);
+        # the second leaves them out of the others' planes, so that they do not spread
+        r0, ok0, _, _ = fit(self.neighbours)
+        s0 = 1.4826 * float(np.median(np.abs(r0[ok0]))) if ok0.any() else 0.0
+        good = ~(ok0 & (np.abs(r0) > 4.0 * s0)) if s0 > 0 else None
+
+        fits = {k: fit(k, good) for k in sorted(set(ks) | {12})}
+        ok = np.logical_and.reduce([fits[k][1] for k in ks])
+        if int(ok.sum()) < self.min_points:
+            raise ValueError(f"cannot estimate the noise from the points: only {int(ok.sum())} returns have "
+                             f"neighbours that span a plane (need {self.min_points}); give a sensor model "
+                             "(SensorNoise) instead")
+        b12 = fits[12][2]
+        gentle = ok & fits[12][1] & (np.hypot(b12[:, 1], b12[:, 2]) <= np.tan(np.radians(self.max_slope_deg)))
+        if int(gentle.sum()) < self.min_points:
+            gentle = ok
+        rs = [fits[k][0] for k in ks]
+        msd = [fits[k][3] for k in ks]
+        return rs, gentle, spacing, msd
+
+    def _residuals(self, points, E, W, x0, y0, s) -> float:
         rows, cols = W.shape
         fc = (points[:, 0] - x0) / s
         fr = (points[:, 1] - y0) / s
@@ -329,15 +497,109 @@ class SamplingModel:
 
     Parameters
     ----------
-    relief_slope : float
+    relief_slope : float or "auto"
         RMS slope (dimensionless, m per m) of the terrain between a node and its returns;
-        0 keeps only the slope-bias part. Default 0.1 (about 6 deg).
+        0 keeps only the slope-bias part. ``"auto"`` (default) estimates it from the
+        returns (``estimate_relief_slope``: how much the returns' scatter about local
+        planes grows with the planes' size), within ``[RELIEF_MIN, RELIEF_MAX]``; where
+        there are no returns to estimate it from (a fused map's moments alone)
+        ``RELIEF_DEFAULT``. The fixed 0.1 (about 6 deg) of earlier versions made the
+        sigma of a smooth site three times its measurement noise and P(safe) over-cautious
+        there (README, "P(safe)").
     """
 
-    relief_slope: float = 0.1
+    relief_slope: float | str = "auto"
 
     def __post_init__(self):
-        non_negative("relief_slope", self.relief_slope)
+        if isinstance(self.relief_slope, str):
+            if self.relief_slope != "auto":
+                raise ValueError(f"relief_slope must be a number >= 0 or 'auto', got {self.relief_slope!r}")
+        else:
+            non_negative("relief_slope", self.relief_slope)
+
+    @property
+    def value(self) -> float:
+        """The slope in force: the number, or ``RELIEF_DEFAULT`` for an unresolved ``"auto"``."""
+        return RELIEF_DEFAULT if self.relief_slope == "auto" else float(self.relief_slope)
+
+    def resolved(self, points: np.ndarray | None) -> "SamplingModel":
+        """This model with ``"auto"`` estimated from ``points`` (N, 3) (unchanged otherwise):
+        one value for the cloud (``estimate_relief_slope``); the regrid uses ``relief_map``
+        for a value per node."""
+        if self.relief_slope != "auto" or points is None:
+            return self
+        return SamplingModel(estimate_relief_slope(points))
+
+
+def _block_median(key: np.ndarray, values: np.ndarray, n_blocks: int) -> np.ndarray:
+    """The (lower) median of ``values`` per block ``key`` (NaN for an empty block)."""
+    order = np.lexsort((values, key))
+    ks, vs = key[order], values[order]
+    starts = np.searchsorted(ks, np.arange(n_blocks))
+    counts = np.bincount(key, minlength=n_blocks)
+    mid = np.clip(starts + (counts - 1) // 2, 0, max(vs.size - 1, 0))
+    return np.where(counts > 0, vs[mid] if vs.size else np.nan, np.nan)
+
+
+#: bounds and fallback of the estimated relief slope (``SamplingModel``)
+RELIEF_MIN, RELIEF_MAX, RELIEF_DEFAULT = 0.01, 0.3, 0.1
+
+
+def relief_map(points: np.ndarray, x0: float, y0: float, s: float, rows: int, cols: int,
+               point_relief: np.ndarray | None = None) -> np.ndarray:
+    """The relief slope at every node (``estimate_relief_slope`` block by block, as
+    ``EmpiricalNoise.local_fields``): the mean over the returns nearest each node's cell,
+    the cloud's own where a cell has none. ``point_relief``: the returns' relief slopes
+    when already known (``local_fields``' second array)."""
+    pts = np.asarray(points, dtype=float)
+    if point_relief is not None:
+        g = np.asarray(point_relief, dtype=float)
+    else:
+        try:
+            _, g = EmpiricalNoise().local_fields(pts)
+        except ValueError:
+            return np.full((rows, cols), RELIEF_DEFAULT)
+    c = np.rint((pts[:, 0] - x0) / s).astype(np.int64)
+    r = np.rint((pts[:, 1] - y0) / s).astype(np.int64)
+    ok = (c >= 0) & (r >= 0) & (c < cols) & (r < rows)
+    num = np.zeros((rows, cols))
+    cnt = np.zeros((rows, cols))
+    np.add.at(num, (r[ok], c[ok]), g[ok])
+    np.add.at(cnt, (r[ok], c[ok]), 1.0)
+    from scipy import ndimage
+
+    # cells without a return of their own take their neighbourhood's
+    num3 = ndimage.uniform_filter(num, 5, mode="constant")
+    cnt3 = ndimage.uniform_filter(cnt, 5, mode="constant")
+    glob = float(np.median(g)) if g.size else RELIEF_DEFAULT
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(cnt > 0, num / np.maximum(cnt, 1e-300), np.where(cnt3 > 0, num3 / np.maximum(cnt3, 1e-300), glob))
+    return np.clip(out, RELIEF_MIN, RELIEF_MAX)
+
+
+def estimate_relief_slope(points: np.ndarray, *, max_points: int = 40_000) -> float:
+    """RMS relief slope between returns (dimensionless) from the returns alone.
+
+    A return's residual to the plane of its ``k`` nearest neighbours (leverage-corrected,
+    ``EmpiricalNoise`` ``localplane``) has variance ``sigma^2 + g^2 d_k^2``: the noise
+    and the relief over the neighbours' mean squared distance ``d_k^2``. With ``k = 5``
+    and ``k = 12`` on the same (gentle) returns, ``g^2 = (v_12 - v_5) / (d_12^2 - d_5^2)``
+    (robust variances: 1.4826 median |r|, squared). Clipped to ``[RELIEF_MIN,
+    RELIEF_MAX]``; ``RELIEF_DEFAULT`` when there are too few returns.
+    """
+    pts = np.asarray(points, dtype=float)
+    if pts.shape[0] > max_points:
+        pts = pts[np.linspace(0, pts.shape[0] - 1, max_points).astype(np.int64)]
+    try:
+        rs, keep, _, msds = EmpiricalNoise()._localplane(pts, ks=(5, 12))
+    except ValueError:
+        return RELIEF_DEFAULT
+    (v1, d1), (v2, d2) = [(float((1.4826 * np.median(np.abs(r[keep]))) ** 2), float(np.median(m[keep])))
+                          for r, m in zip(rs, msds)]
+    if not d2 > d1:
+        return RELIEF_DEFAULT
+    g2 = max(v2 - v1, 0.0) / (d2 - d1)
+    return float(min(max(math.sqrt(g2), RELIEF_MIN), RELIEF_MAX))
 
 
 @dataclass(frozen=True, eq=False)
@@ -403,7 +665,8 @@ def surface_normals(z: np.ndarray, cell_size_m: float) -> np.ndarray:
 
 
 def sampling_from_moments(Z: np.ndarray, W: np.ndarray, moments: np.ndarray, cell_size_m: float,
-                          model: SamplingModel = SamplingModel(), noise: str = "") -> Sampling:
+                          model: SamplingModel = SamplingModel(), noise: str = "",
+                          relief_slope_map: np.ndarray | None = None) -> Sampling:
     """Per-node ``sigma_Z`` from the regrid moments (module docstring).
 
     Parameters
@@ -418,6 +681,8 @@ def sampling_from_moments(Z: np.ndarray, W: np.ndarray, moments: np.ndarray, cel
     model : SamplingModel
     noise : str
         Description carried into the result.
+    relief_slope_map : (rows, cols) float array or None
+        A relief slope per node (``relief_map``) in place of ``model``'s one value.
 
     Returns
     -------
@@ -428,13 +693,16 @@ def sampling_from_moments(Z: np.ndarray, W: np.ndarray, moments: np.ndarray, cel
     mom = np.ascontiguousarray(moments, dtype=float)
     if mom.shape != (N_MOMENTS,) + W.shape:
         raise ValueError(f"moments must have shape {(N_MOMENTS,) + W.shape}, got {mom.shape}")
+    rs = (np.full(W.shape, model.value) if relief_slope_map is None
+          else np.ascontiguousarray(np.broadcast_to(relief_slope_map, W.shape), dtype=float))
     total, meas, interp, neff, drms = node_sigma(np.ascontiguousarray(Z, dtype=float),
                                                  np.ascontiguousarray(W, dtype=float), mom,
-                                                 float(cell_size_m), float(model.relief_slope))
+                                                 float(cell_size_m), rs)
     return Sampling(total, meas, interp, mom[MOM_N].astype(np.int64), neff, drms, noise, model)
 
 
-def splat_with_noise(points: np.ndarray, noise, x0: float, y0: float, s: float, rows: int, cols: int):
+def splat_with_noise(points: np.ndarray, noise, x0: float, y0: float, s: float, rows: int, cols: int,
+                     point_sigmas: np.ndarray | None = None):
     """One regrid pass with the sampling moments for a noise model.
 
     Parameters
@@ -442,6 +710,9 @@ def splat_with_noise(points: np.ndarray, noise, x0: float, y0: float, s: float, 
     points : (N, 3) float array, m (finite)
     noise : RayNoise, SensorNoise or EmpiricalNoise
     x0, y0, s, rows, cols : the grid
+    point_sigmas : (N,) float array or None
+        ``EmpiricalNoise`` ``localplane``: the returns' sigmas when already known
+        (``EmpiricalNoise.local_fields``).
 
     Returns
     -------
@@ -457,6 +728,13 @@ def splat_with_noise(points: np.ndarray, noise, x0: float, y0: float, s: float, 
             raise ValueError(f"noise describes {noise.n} rays but there are {points.shape[0]} points")
         E, W, used, M = splat_moments(points, noise.covariance(), x0, y0, s, rows, cols)
         return E, W, used, M, noise.describe()
+    if isinstance(noise, EmpiricalNoise) and noise.method == "localplane":
+        sig = noise.point_sigmas(points) if point_sigmas is None else np.asarray(point_sigmas, dtype=float)
+        E, W, used, M = splat_moments(points, vertical_noise(points.shape[0], sig).covariance(), x0, y0, s, rows,
+                                      cols)
+        lo, md, hi = np.percentile(sig, [10, 50, 90])
+        return E, W, used, M, (f"empirical: {md:.4g} m from local planes" +
+                               (f" (10-90 %: {lo:.3g}-{hi:.3g} m across the map)" if hi > 1.05 * lo else ""))
     if isinstance(noise, EmpiricalNoise):
         E, W, used, M = splat_moments(points, np.zeros((0, 6)), x0, y0, s, rows, cols)
         sigma = noise.estimate(points, E, W, x0, y0, s)

@@ -28,6 +28,10 @@ can barely see (issue 14, ``lunarhda.detection``, ``lunarhda.margins``):
   the 5 deg tolerance (a 5 deg tilt plus a random field), with a 2 % carpet of the same
   rocks; one 15 m patch (and a footprint's reach around it) levelled to its own plane
   (at most 2 deg) and cleared.
+* ``crater-rim``: a 1.5 deg plain with two degraded craters (40 m and 18 m, rims a
+  fiftieth of the diameter high: 4-7 deg outer flanks, near the tolerance), whose ejecta
+  (out to 1.6 radii) hold sparse rocks just over the tolerance (0.30-0.39 m, 1.5 % cover;
+  0.2 % elsewhere); one clear 15 m patch away from the rims.
 
 Their declared patches are truly safe by the disc rule everywhere (``truth``): no rock
 within a footprint's reach of the patch, and a plane under 2 deg; the tests check it.
@@ -54,7 +58,7 @@ LOLA_PATH = os.path.join(os.path.dirname(__file__), "data", "lola_dem_south.tif"
 SAFE_ZONE = SafeZone(62.0, 41.0, 80.0, 59.0)
 SCENARIOS = ("steep", "rough", "lunar-steep", "lunar-rough", "lunar-smooth")
 #: terrains beyond the thesis (module docstring); not in ``--all``
-EXTRA_SCENARIOS = ("rock-carpet", "rock-carpet-sparse", "rock-carpet-dense", "rolling")
+EXTRA_SCENARIOS = ("rock-carpet", "rock-carpet-sparse", "rock-carpet-dense", "rolling", "crater-rim")
 ALL_SCENARIOS = SCENARIOS + EXTRA_SCENARIOS
 #: the clear patch of the carpets and of the rolling ground
 CARPET_ZONE = SafeZone(30.0, 55.0, 45.0, 70.0)
@@ -89,6 +93,8 @@ _DESCRIPTIONS = {
     "rock-carpet-sparse": "2 deg plain, rocks 0.30-0.45 m tall covering 2 %, one clear 15 m patch",
     "rock-carpet-dense": "2 deg plain, rocks 0.30-0.45 m tall covering 8 %, one clear 15 m patch",
     "rolling": "rolling ground, 3-7 deg slopes over 5 m, 2 % of 0.30-0.45 m rocks, one levelled 15 m patch",
+    "crater-rim": "degraded 40 m and 18 m craters on a 1.5 deg plain, their ejecta strewn with sparse 0.30-0.39 m "
+                  "rocks, one clear 15 m patch",
 }
 
 
@@ -247,6 +253,34 @@ def _rolling(rng, n, s):
                  "rolling_slope_sigma_deg": 1.5}
 
 
+def _crater_rim(rng, n, s):
+    X, Y = np.meshgrid(s * np.arange(n), s * np.arange(n))
+    g = np.tan(np.deg2rad(1.5))
+    dem = add_roughness(Dem(g * (0.6 * X - 0.8 * Y), s), rng, 0.01, 0.5)
+    centres = np.array([[72.0, 32.0], [22.0, 22.0]])
+    diam = np.array([40.0, 18.0])
+    dem = add_craters(dem, centres, diam, depth_ratio=0.08, rim_ratio=0.02)
+    area = (dem.extent_m[1] - dem.extent_m[0]) * (dem.extent_m[3] - dem.extent_m[2])
+    H = rng.uniform(0.30, 0.39, size=20_000)
+    D = H * rng.uniform(1.8, 2.4, size=H.size)
+    c = rng.uniform(0.0, dem.extent_m[1], size=(H.size, 2))
+    # ejecta: 1.5 % cover between the rim and 1.6 radii, 0.2 % elsewhere (thinned by rank)
+    r_rel = np.min(np.hypot(c[:, None, 0] - centres[None, :, 0], c[:, None, 1] - centres[None, :, 1])
+                   / (0.5 * diam[None, :]), axis=1)
+    ejecta = (r_rel >= 0.9) & (r_rel <= 1.6)
+    cover = np.where(ejecta, 0.015, 0.002)
+    ann = sum(np.pi * ((1.6 * 0.5 * d) ** 2 - (0.9 * 0.5 * d) ** 2) for d in diam)
+    share = np.where(ejecta, ann / area, 1.0 - ann / area)
+    # keep each rock with the probability that makes its region's cover right
+    a_rock = 0.25 * np.pi * D * D
+    keep = rng.random(H.size) < cover * area * share / (a_rock.mean() * H.size * share)
+    keep &= CARPET_ZONE.clear_of(c, 0.5 * D + 3.6)
+    dem = add_rocks(dem, c[keep], D[keep], H[keep], axis_ratio=rng.uniform(0.6, 1.0, size=int(keep.sum())),
+                    rotation_rad=rng.uniform(0.0, np.pi, size=int(keep.sum())))
+    return dem, {"rocks": int(keep.sum()), "craters_m": diam.tolist(), "ejecta_cover": 0.015,
+                 "background_cover": 0.002}
+
+
 def make_scenario(name: str, rng=0, *, cell_size_m: float = 0.1) -> Scenario:
     """Build one of ``ALL_SCENARIOS`` (seeded; 100 m at ``cell_size_m``)."""
     one_of("terrain", name, ALL_SCENARIOS)
@@ -254,7 +288,8 @@ def make_scenario(name: str, rng=0, *, cell_size_m: float = 0.1) -> Scenario:
     s = positive("cell_size_m", cell_size_m)
     n = int(round(100.0 / s))
     if name in EXTRA_SCENARIOS:
-        dem, params = _rolling(rng, n, s) if name == "rolling" else _carpet_plain(name, rng, n, s)
+        dem, params = (_rolling(rng, n, s) if name == "rolling" else _crater_rim(rng, n, s) if name == "crater-rim"
+                       else _carpet_plain(name, rng, n, s))
         return Scenario(name, dem.with_z(dem.z_m + 5.0), CARPET_ZONE, _DESCRIPTIONS[name], params)
     if name == "steep":
         dem, params = _steep(rng, n, s)

@@ -86,8 +86,10 @@ def _grad(Z, r, c, s, dr, dc):
 
 
 @njit(parallel=True)
-def node_sigma(Z: np.ndarray, W: np.ndarray, M: np.ndarray, s: float, relief_slope: float):
+def node_sigma(Z: np.ndarray, W: np.ndarray, M: np.ndarray, s: float, relief_slope: np.ndarray):
     """Per-node height sigma from the regrid moments (``lunarhda.sampling`` docstring).
+
+    ``relief_slope``: (rows, cols) float array, the relief slope at each node.
 
     Returns
     -------
@@ -120,7 +122,8 @@ def node_sigma(Z: np.ndarray, W: np.ndarray, M: np.ndarray, s: float, relief_slo
             vm = max(quad, 0.0) / (w * w)
             bias = (gx * M[MOM_SX, r, c] + gy * M[MOM_SY, r, c]) / w
             d2 = M[MOM_D2, r, c] / w
-            vi = bias * bias + relief_slope * relief_slope * d2
+            g = relief_slope[r, c]
+            vi = bias * bias + g * g * d2
             meas[r, c] = math.sqrt(vm)
             interp[r, c] = math.sqrt(vi)
             total[r, c] = math.sqrt(vm + vi)
