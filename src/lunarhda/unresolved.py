@@ -31,8 +31,9 @@ per lander, footprint and orientation on a fine raster (``critical_areas``).
 **What the sampling sees** (``planted_detectability``). Rocks of each diameter are
 planted, block by block, among the returns the cloud actually has (their positions, the
 regrid's weights, each node's measurement sigma and the rock map's threshold there):
-a plant is *seen* when the rock map would flag it or a node holds ``RESOLVE_GAIN`` of its
-height (then the geometric factor judges it). This is ``detection``'s quadrature without
+a plant is *seen* when the rock map would flag it (a rock the grid resolves without
+flagging is not: the geometric factor judges only the height it resolves, which is below
+the rock map's threshold and so below the tolerance). This is ``detection``'s quadrature without
 its lattice: a scanner's phase to the grid, a rosette's dense centre and sparse rim and
 a cloud's gaps are in it. Tested against rocks planted in a terrain and scanned.
 
@@ -113,8 +114,6 @@ _N_MAX = 200                                # window counts above this are score
 #: diameters the planted-rock detectability and the population integrals use (m): from
 #: below the smallest rock that breaks the lander (``diameters``) to 6 m
 D_PLANT = np.geomspace(0.15, 6.0, 16)
-#: a node holding this share of a rock's height resolves it (the geometric factor sees it)
-RESOLVE_GAIN = 0.8
 
 
 def diameters(hazard_height_m: float, aspect: float) -> np.ndarray:
@@ -512,8 +511,8 @@ def planted_detectability(points: np.ndarray | None, W: np.ndarray, node_sigma_m
                           axis_ratio: float = 0.7, block: int | None = None, positions: int = 3) -> np.ndarray:
     """P(the map sees a rock of diameter D planted here), per cell (``core.unresolved``).
 
-    Seen: the rock map flags it, or a node holds ``RESOLVE_GAIN`` of its height (it is
-    resolved, and the geometric factor judges it).
+    Seen: the rock map flags it (``core.unresolved.planted_detection``: a rock resolved
+    below the threshold is not seen, the geometric factor judging only what it resolves).
 
     The rock is planted in the sampling the map actually has: the returns' own positions
     and the regrid's weights, each node's measurement sigma and the rock map's threshold
@@ -570,7 +569,7 @@ def planted_detectability(points: np.ndarray | None, W: np.ndarray, node_sigma_m
     thr = np.ascontiguousarray(np.broadcast_to(np.asarray(threshold_m, dtype=float), (rows, cols)))
     sig = np.ascontiguousarray(np.where(np.isfinite(node_sigma_m), node_sigma_m, np.inf))
     _k.planted_detection(px, py, order, start, np.ascontiguousarray(W, dtype=float), sig, thr, x0, y0, s,
-                         Dg, float(aspect), float(axis_ratio), b, int(positions), RESOLVE_GAIN, out)
+                         Dg, float(aspect), float(axis_ratio), b, int(positions), out)
     full = np.repeat(np.repeat(out, b, axis=1), b, axis=2)[:, :rows, :cols]
     return np.where((W > 0)[None], full, np.nan)
 

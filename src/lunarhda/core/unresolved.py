@@ -42,11 +42,14 @@ def bucket_points(x: np.ndarray, y: np.ndarray, x0: float, y0: float, s: float, 
 
 @njit(parallel=True)
 def planted_detection(px, py, order, start, W, node_sigma, thr, x0, y0, s, diameters, aspect, ratio,
-                      block, positions, resolve_gain, out):
+                      block, positions, out):
     """P(the map sees a planted rock) per block of cells and per diameter.
 
-    Seen: flagged by the rock map, or resolved (a node holds at least ``resolve_gain`` of
-    its height: the geometric factor of P(safe) then judges it as it is).
+    Seen: flagged by the rock map (then counted as a detection, and the designation and
+    ``P_unresolved``'s detected-rock factor account for it). A rock the grid resolves but
+    does not flag is not seen: its resolved height is below the rock map's threshold,
+    which is never above the roughness tolerance, and the geometric factor judges only
+    that height (a 0.35 m rock resolved to 0.28 m passes a 0.3 m tolerance).
 
     A half-ellipsoid rock (height ``aspect D``, horizontal axes ``a = D / (2 sqrt(ratio))``
     and ``ratio a``: the area of a disc of diameter ``D``) is planted at ``positions x
@@ -162,8 +165,6 @@ def planted_detection(px, py, order, start, W, node_sigma, thr, x0, y0, s, diame
                             if kr < 0 or kc < 0 or kr >= rows or kc >= cols or W[kr, kc] <= 0.0:
                                 continue
                             g = rise[lr, lc] / W[kr, kc]
-                            if g >= resolve_gain * H:
-                                miss = 0.0
                             sg = node_sigma[kr, kc]
                             t_ = thr[kr, kc]
                             if not math.isfinite(t_):
