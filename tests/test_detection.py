@@ -87,7 +87,7 @@ def test_rock_between_nodes_flagged_with_margins_missed_without():
     assert not plain.maps.rocks[r - 1:r + 2, c - 1:c + 2].any()
     # auto: a tolerance rock (0.3 m tall, 0.6 m wide) sampled off-peak on these nodes reaches
     # T * G_p, far under the 0.281 m bump; the rock map flags it
-    auto = run_hda(dem, HdaConfig(margin=MarginPolicy("auto")), rng=0)
+    auto = run_hda(dem, HdaConfig(margin=MarginPolicy("auto"), min_psafe=None), rng=0)
     gp = auto.maps.margins.gain
     assert T * gp < bump
     assert auto.maps.rocks[r, c] and auto.maps.rocks[r, c + 1]
@@ -127,7 +127,7 @@ def test_auto_margin_derates_thresholds_from_the_sampling():
 
     scen = make_scenario("rock-carpet-dense", 0)
     lid = LidarConfig(off_nadir_rad=np.deg2rad(25.0), angle_sigma_rad=np.deg2rad(0.0075))
-    _, res = simulate_single_shot(scen.dem, lid, HdaConfig(margin=MarginPolicy("auto")), 1)
+    _, res = simulate_single_shot(scen.dem, lid, HdaConfig(margin=MarginPolicy("auto"), min_psafe=None), 1)
     m = res.maps.margins
     samp = res.regridded.sampling
     known = np.isfinite(samp.height_sigma_m)
@@ -210,9 +210,11 @@ def test_designate_prints_the_detection_limit_for_a_dem_and_a_cloud(tmp_path, ca
                                                  rng.normal(0.0, 0.01, X.size)]))
     for args, source in ((["d.npy", "--cell-size", "0.5"], "DEM nodes"), (["c.npy"], "point density")):
         out = tmp_path / ("o" + args[0])
-        assert main(["designate", str(tmp_path / args[0]), *args[1:], "--out", str(out), "--no-figures"]) == 0
+        # without a P(safe) threshold the maps derate (with one, P(safe)'s rock factor does it)
+        assert main(["designate", str(tmp_path / args[0]), *args[1:], "--out", str(out), "--no-figures",
+                     "--min-psafe", "none"]) == 0
         printed = capsys.readouterr().out
-        assert "detection  rock" in printed and "margins    auto" in printed
+        assert "detection  rock" in printed and "margins    auto: rock threshold" in printed
         rec = json.loads((out / "result.json").read_text())
         dl = rec["detection_limit"]
         assert source in dl["sampling"]["source"] and dl["rock_height_m"] > 0.3

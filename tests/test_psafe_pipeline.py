@@ -55,10 +55,14 @@ def test_default_lander_is_the_footprints():
 
 def test_thesis_strategies_unchanged_by_psafe(field, base):
     """Without a P(safe) threshold (``min_psafe=None``) the thesis strategies are bit for bit
-    those of the thesis pipeline; with the default (``"auto"``) each designates the thesis's
-    cell when it reaches the threshold, else the best cell that does, else no safe site."""
+    those of the thesis pipeline; with the default (``"auto"``) the maps are the thesis's own
+    (``--margin auto`` derates only without a threshold) and each strategy designates the
+    thesis's cell when it reaches the threshold, else the best cell that does, else no safe site."""
     plain = run_hda(field, HdaConfig(noise="none"), rng=0)
     free = run_hda(field, HdaConfig(height_sigma_m=0.03, min_psafe=None), rng=0)
+    thesis = plain.with_margin("none")
+    assert plain.config.derates and free.config.derates and not base.config.derates
+    assert base.maps.margins is None and base.to_record()["parameters"]["margin_derates_maps"] is False
     assert plain.safety is None and base.safety is not None
     assert plain.config.min_psafe_value is None and base.config.min_psafe_value == 0.95
     for st in THESIS_STRATEGIES:
@@ -66,6 +70,7 @@ def test_thesis_strategies_unchanged_by_psafe(field, base):
         assert (a.designation.row, a.designation.col, a.designation.cost) == \
             (b.designation.row, b.designation.col, b.designation.cost)
         assert np.array_equal(a.maps.integrated, b.maps.integrated)
+        a = thesis.restrategise(st)
         assert np.array_equal(a.maps.integrated, c.maps.integrated)
         d = c.designation
         if d.ok:

@@ -169,7 +169,8 @@ def test_planted_detection_matches_real_rocks_through_the_pipeline():
     D = 1.0
     dem = add_rocks(dem, c, np.full(len(c), D), np.full(len(c), 0.5 * D))
     lid = LidarConfig(altitude_m=300.0, off_nadir_rad=math.radians(25), angle_sigma_rad=math.radians(0.0075))
-    res = run_hda_points(scan(dem, lid, 1).points, HdaConfig(), rng=0)
+    # the maps derate as P(safe)'s rock factor does (no threshold in force): its rocks are these
+    res = run_hda_points(scan(dem, lid, 1).points, HdaConfig(min_psafe=None), rng=0)
     rocks = res.maps.rocks & ~res.maps.unknown
     x0, y0 = res.dem.origin_m
     cs = res.dem.cell_size_m
@@ -198,6 +199,7 @@ def test_local_posterior_kernel_against_the_integrating_oracle():
     K, ND = 4, 5
     dens = rng.uniform(1e-4, 5e-3, (K, ND))
     log_w = np.log(rng.dirichlet(np.ones(K)))
+    log_prior = np.log(rng.dirichlet(np.ones(K)))
     mu_ref = rng.uniform(1e-3, 2e-2, K)
     breaks = np.array([False, True, True, True, True])
     area = np.array([0.0, 20.0, 25.0, 30.0, 35.0])
@@ -213,7 +215,7 @@ def test_local_posterior_kernel_against_the_integrating_oracle():
         k.local_posterior(np.array([[N]]), np.array([[Nn]]), np.array([[ac]]), np.array([[e]]),
                           p_site.reshape(ND, 1, 1), log_w, dens, area.reshape(1, 1, ND), np.zeros((1, 1), np.int64),
                           np.zeros((1, 1), np.int64), breaks, mu_ref, 1e-3, alpha, pi0, np.array([[under]]), lgam,
-                          -1.0, np.ones((1, 1), bool), p, pu)
+                          -1.0, log_prior, 0.0, np.ones((1, 1), bool), p, pu)
         assert p[0, 0] == pytest.approx(want[0], rel=1e-5, abs=1e-7)
         assert pu[0, 0] == pytest.approx(want[1], rel=1e-5, abs=1e-7)
         # the credible lower bound: the populations' own P at the weighted 10 % quantile
@@ -222,8 +224,16 @@ def test_local_posterior_kernel_against_the_integrating_oracle():
         k.local_posterior(np.array([[N]]), np.array([[Nn]]), np.array([[ac]]), np.array([[e]]),
                           p_site.reshape(ND, 1, 1), log_w, dens, area.reshape(1, 1, ND), np.zeros((1, 1), np.int64),
                           np.zeros((1, 1), np.int64), breaks, mu_ref, 1e-3, alpha, pi0, np.array([[under]]), lgam,
-                          0.1, np.ones((1, 1), bool), p, pu)
+                          0.1, log_prior, 0.0, np.ones((1, 1), bool), p, pu)
         assert p[0, 0] == pytest.approx(lo[0], rel=1e-5, abs=1e-7) and p[0, 0] <= want[0] + 1e-12
+        # the plausible bound: the worst population the likelihood does not exclude
+        pl = local_posterior_reference(N, Nn, ac, e, p_site, log_w, dens, area, breaks, mu_ref, 1e-3, alpha, pi0,
+                                       under, quantile=0.1, log_prior=log_prior, cut=1.35)
+        k.local_posterior(np.array([[N]]), np.array([[Nn]]), np.array([[ac]]), np.array([[e]]),
+                          p_site.reshape(ND, 1, 1), log_w, dens, area.reshape(1, 1, ND), np.zeros((1, 1), np.int64),
+                          np.zeros((1, 1), np.int64), breaks, mu_ref, 1e-3, alpha, pi0, np.array([[under]]), lgam,
+                          0.1, log_prior, 1.35, np.ones((1, 1), bool), p, pu)
+        assert p[0, 0] == pytest.approx(pl[0], rel=1e-5, abs=1e-7) and p[0, 0] <= want[0] + 1e-12
 
 
 def test_a_declared_abundance_of_zero_leaves_only_the_geometry():
@@ -260,8 +270,9 @@ def test_a_scan_as_a_plain_cloud_gives_the_simulator_paths_margins_and_psafe(ter
 
     scen = make_scenario(terrain, 0)
     lid = LidarConfig(off_nadir_rad=math.radians(off_deg), angle_sigma_rad=math.radians(0.0075) if off_deg else 0.0)
-    sc, sim = simulate_single_shot(scen.dem, lid, HdaConfig(), rng=1)
-    cl = run_hda_points(sc.points, HdaConfig(gsd_m=sim.dem.cell_size_m), rng=1, origin_m=sim.dem.origin_m,
+    # the margins are compared, so the maps derate (no P(safe) threshold; P(safe) is the same)
+    sc, sim = simulate_single_shot(scen.dem, lid, HdaConfig(min_psafe=None), rng=1)
+    cl = run_hda_points(sc.points, HdaConfig(gsd_m=sim.dem.cell_size_m, min_psafe=None), rng=1, origin_m=sim.dem.origin_m,
                         shape=sim.dem.shape)
     assert sim.noise.startswith("scanning lidar") and cl.noise.startswith("empirical")
     ms, mc = sim.maps.margins.to_record(), cl.maps.margins.to_record()

@@ -324,7 +324,9 @@ def _add_hda_options(p, d):
                         "steps, which settle in a few; at most 100)")
     p.add_argument("--margin", type=_margin, default=d.hda.margin.label, metavar="auto|none|M",
                    help="hazard thresholds derated by what the sampling can miss: auto (from the detection "
-                        "model), none (the thesis's maps), or a rock margin in metres (default %(default)s)")
+                        "model, where no --min-psafe threshold guards the designation; with one, the thesis's "
+                        "maps: P(safe) counts what the sampling misses), none (the thesis's maps), or a rock "
+                        "margin in metres (default %(default)s)")
     p.add_argument("--max-cells", type=_num(int, 16, lo_open=False), default=d.hda.max_cells, metavar="N",
                    help="refuse grids of more cells, before allocating them (default %(default)s, "
                         "about 7.5 GB)")
@@ -435,6 +437,9 @@ def _summary(res, extra: str = "") -> str:
     lines.append("grid       %d x %d at %.3f m" % (res.dem.shape[0], res.dem.shape[1], res.dem.cell_size_m))
     if res.detection is not None:
         lines.append(f"detection  {res.detection.describe()}")
+    if res.maps.margins is None and res.config.margin.mode == "auto" and res.config.min_psafe_value is not None:
+        lines.append(f"margins    auto: the thesis's thresholds (P(safe) >= {res.config.min_psafe_value:g} guards "
+                     f"the designation, and its rock factor detects down to the noise floor)")
     if res.maps.margins is not None:
         mm = res.maps.margins.to_record()
         lines.append(f"margins    {res.config.margin.label}: rock threshold {_range(mm['rock_threshold_m'], '{:.3f}')} m, "

@@ -397,9 +397,12 @@ class DetectionLimits:
     def warnings(self, margin: str = "none") -> list[str]:
         """One line per tolerance the grid cannot honour at ``probability``.
 
-        ``margin``: the margin policy's label (``MarginPolicy.label``), to say what is done.
+        ``margin``: the margin policy's label (``MarginPolicy.label``), to say what is done;
+        ``"psafe"``: a P(safe) threshold guards the designation instead.
         """
         advice = ("use a finer sampling, or --margin auto" if margin == "none" else
+                  "P(safe) counts the rocks this sampling may miss (its unresolved-rock factor) and "
+                  "refuses sites it cannot certify" if margin == "psafe" else
                   f"--margin {margin} flags smaller bumps, down to the noise floor")
         out = []
         pct = f"{100 * self.probability:g} %"

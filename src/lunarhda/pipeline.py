@@ -95,10 +95,14 @@ class HdaConfig:
         Size guard: a uniform grid of more cells is refused before anything is
         allocated (the message gives the grid, the memory it would need and this limit).
     margin : MarginPolicy
-        Thresholds derated by the sampling (``lunarhda.margins``); default ``auto``
-        (the Monte Carlo figures in the README: no loss on the thesis's terrains, far
-        safer on near-tolerance rocks and slopes); ``none`` is the thesis's maps, bit for
-        bit.
+        Thresholds derated by the sampling (``lunarhda.margins``); default ``auto``: the
+        derated maps where nothing else guards the designation (no P(safe) threshold in
+        force: the Monte Carlo figures of issue 14, far safer on near-tolerance rocks and
+        slopes), the thesis's maps where a P(safe) threshold does (``derates``: P(safe)
+        then carries the sampling's uncertainty, detecting rocks down to the noise floor
+        itself, and derated maps only add noise bumps that push the cost optimum off clear
+        patches: README, issue 21's campaigns); ``none`` is the thesis's maps, bit for bit;
+        a value derates always.
     lander : Lander, str or None
         The lander of the P(safe) rule: a ``Lander``, a preset name or a .json/.yaml
         file (``lander.get_lander``, read here); None = the lander the footprint and
@@ -212,6 +216,14 @@ class HdaConfig:
         return self.min_psafe
 
     @property
+    def derates(self) -> bool:
+        """The hazard maps use the margin policy's derated thresholds (``margin``): ``auto``
+        only where no P(safe) threshold is in force."""
+        if not self.margin.active:
+            return False
+        return not (self.margin.mode == "auto" and self.min_psafe_value is not None)
+
+    @property
     def needs_psafe(self) -> bool:
         """The designation itself needs P(safe) (the ``psafe`` strategy or an explicit ``min_psafe``)."""
         return get_strategy(self.strategy).rank == "p_safe" or (self.min_psafe is not None
@@ -230,6 +242,7 @@ class HdaConfig:
             "clear_footprint": self.clear_footprint,
             "lmeds": self.planes.to_record(),
             "margin": self.margin.to_record(),
+            "margin_derates_maps": self.derates,
             "min_psafe": self.min_psafe_value,
             "min_psafe_rule": "auto" if self.min_psafe == "auto" else "declared",
             "rock_model": self.rock_model.to_record(),
@@ -377,12 +390,16 @@ class HdaResult:
         t0 = time.perf_counter()
         det, margins = _detection(self.dem, cfg, self.regridded,
                                   None if self.detection is None else self.detection.geometry, self.planes)
-        maps = _maps(self.planes, self.dem.cell_size_m, cfg, margins)
+        maps = _maps(self.planes, self.dem.cell_size_m, cfg, margins if cfg.derates else None)
         t1 = time.perf_counter()
         assessment = self.assessment
         if self.safety is not None:
-            # the rock map changed: so did the detections the unresolved factor counts
-            assessment = assess_sites(self.dem, self.height_sigma, self.planes, maps, self.safety, cfg, self.regridded)
+            # the designation's thresholds changed; P(safe)'s detections (always the noise-floor
+            # thresholds) did not, but the factors are recomputed with the new config's lander
+            ev = _evidence(self.dem, cfg, self.regridded, None if self.detection is None else self.detection.geometry,
+                           self.planes, margins)
+            assessment = assess_sites(self.dem, self.height_sigma, self.planes, maps, self.safety, cfg, self.regridded,
+                                      evidence=ev)
         t2 = time.perf_counter()
         des = _designate(self.dem, self.planes, maps, cfg, assessment)
         t3 = time.perf_counter()
@@ -401,8 +418,10 @@ class HdaResult:
         if self.safety is None:
             return replace(self, config=cfg)
         t0 = time.perf_counter()
+        ev = _evidence(self.dem, cfg, self.regridded, None if self.detection is None else self.detection.geometry,
+                       self.planes, self.maps.margins)
         assessment = assess_sites(self.dem, self.height_sigma, self.planes, self.maps, self.safety, cfg,
-                                  self.regridded)
+                                  self.regridded, evidence=ev)
         t1 = time.perf_counter()
         des = _designate(self.dem, self.planes, self.maps, cfg, assessment)
         t2 = time.perf_counter()
@@ -523,13 +542,30 @@ def _detection(dem: Dem, config: HdaConfig, regridded, geometry: SamplingGeometr
     pol = config.margin
     det = detection_limits(geom, config.thresholds, hw, node_sigma_m=node_sigma, probability=pol.probability,
                            aspect=pol.rock_aspect)
-    margins = None
-    if pol.active:
-        margins = margin_maps(pol, config.thresholds, geom, s, hw, dem.shape,
-                              height_sigma_m=None if samp is None else samp.height_sigma_m,
-                              weight=None if regridded is None else regridded.weight,
-                              roughness_m=None if planes is None else planes.roughness_m)
+    def maps_of(policy):
+        return margin_maps(policy, config.thresholds, geom, s, hw, dem.shape,
+                           height_sigma_m=None if samp is None else samp.height_sigma_m,
+                           weight=None if regridded is None else regridded.weight,
+                           roughness_m=None if planes is None else planes.roughness_m)
+
+    margins = maps_of(pol) if pol.active else None
     return det, margins
+
+
+def _evidence(dem: Dem, config: HdaConfig, regridded, geometry: SamplingGeometry | None, planes,
+              margins) -> "MarginMaps | None":
+    """The thresholds P(safe)'s unresolved-rock factor detects rocks with: ``--margin auto``'s
+    (down to the noise floor), whatever margin the designation uses, so that P(safe) is a
+    property of the map and not of the hazard policy. The thesis's 0.3 m rock map sees none
+    of the rocks at the tolerance, and P(safe) built on it believed the prior (README, "P(safe)
+    on anyone's point cloud")."""
+    if config.noise == "none":
+        return None
+    if margins is not None and margins.policy.mode == "auto":
+        return margins
+    auto = replace(config.margin, mode="auto", rock_margin_m=None)
+    _, ev = _detection(dem, replace(config, margin=auto), regridded, geometry, planes)
+    return ev
 
 
 def _designate(dem: Dem, planes: SmoothPlanes, maps: HazardMaps, cfg: HdaConfig,
@@ -644,7 +680,7 @@ def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, pro
     t1 = time.perf_counter()
     _note(progress, "hazard maps and designation")
     det, margins = _detection(dem, config, regridded, geometry, planes)
-    maps = _maps(planes, dem.cell_size_m, config, margins)
+    maps = _maps(planes, dem.cell_size_m, config, margins if config.derates else None)
     t2 = time.perf_counter()
     sig, samp, noise, sig_warn = sigma if sigma is not None else _sigma_for_dem(dem, config, None)
     safety = None
@@ -665,7 +701,8 @@ def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, pro
                 f"every node under it known",)
     assessment = None
     if safety is not None:
-        assessment = assess_sites(dem, sig, planes, maps, safety, config, regridded)
+        assessment = assess_sites(dem, sig, planes, maps, safety, config, regridded,
+                                  evidence=_evidence(dem, config, regridded, geometry, planes, margins))
     t3 = time.perf_counter()
     des = _designate(dem, planes, maps, config, assessment)
     t4 = time.perf_counter()
@@ -674,7 +711,8 @@ def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, pro
         timings["psafe"] = 1e3 * (t3 - t2)
     timings["designation"] = 1e3 * (t4 - t3)
     warns = (tuple(warnings) + tuple(resolution_warnings(dem.cell_size_m, config))
-             + tuple(det.warnings(config.margin.label)) + tuple(sig_warn))
+             + tuple(det.warnings(config.margin.label if config.derates or config.min_psafe_value is None
+                                  else "psafe")) + tuple(sig_warn))
     return HdaResult(dem, regridded, planes, maps, des, config, timings, dict(source or {}), level,
                      level_report, z_unit_m, warns, det, safety, sig, samp, noise, assessment)
 

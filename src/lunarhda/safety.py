@@ -101,7 +101,8 @@ class SiteSafety:
                 "n_cells_p_safe_positive": int((self.p_safe > 0).sum())}
 
 
-def assess_sites(dem, sigma_m, planes, maps, lander: LanderSafety, config, regridded=None) -> SiteSafety:
+def assess_sites(dem, sigma_m, planes, maps, lander: LanderSafety, config, regridded=None, *,
+                 evidence=None) -> SiteSafety:
     """All the factors of P(safe) on one map.
 
     Parameters
@@ -119,6 +120,10 @@ def assess_sites(dem, sigma_m, planes, maps, lander: LanderSafety, config, regri
     regridded : Regridded or None
         The regrid the DEM came from (its returns and weights: where the sampling put
         them); None for a DEM input (its nodes are the samples).
+    evidence : MarginMaps or None
+        The thresholds the unresolved factor detects rocks (and slants) with; None: those of
+        ``maps``. The pipeline passes ``--margin auto``'s whatever the designation's margin
+        (``pipeline._evidence``): P(safe) does not depend on the hazard policy.
     """
     fp = config.footprint
     skip = ~(lander.p_safe >= P_FLOOR)
@@ -131,8 +136,17 @@ def assess_sites(dem, sigma_m, planes, maps, lander: LanderSafety, config, regri
                                 math.nan, math.nan, math.nan, 0, 0, 0.0, math.nan, math.nan, math.nan, math.nan)
         return SiteSafety(zero, zero, lander, foot, unres)
     foot = footprint_rule_probability(dem.z_m, sigma_m, dem.cell_size_m, fp, config.thresholds, skip=skip)
-    thr = (maps.margins.rock_threshold_m if maps.margins is not None else float(config.thresholds.roughness_m))
     known = np.isfinite(dem.z_m)
+    if evidence is None:
+        thr = (maps.margins.rock_threshold_m if maps.margins is not None else float(config.thresholds.roughness_m))
+        rocks_e = maps.rocks & ~maps.unknown
+        slants_e = maps.slants & ~maps.unknown
+    else:
+        thr = evidence.rock_threshold_m
+        fitted = np.isfinite(planes.slope_rad) & np.isfinite(planes.roughness_m)
+        with np.errstate(invalid="ignore"):
+            rocks_e = fitted & (planes.roughness_m > thr)
+            slants_e = fitted & (planes.slope_rad > evidence.slope_threshold_rad)
     residual = dem.z_m - planes.z_smooth_m
     model = config.rock_model
     samp = None if regridded is None else regridded.sampling
@@ -145,12 +159,12 @@ def assess_sites(dem, sigma_m, planes, maps, lander: LanderSafety, config, regri
     dg = diameters(h_break, model.aspect)
     det = planted_detectability(pts, W, np.broadcast_to(node_sig, dem.shape), thr, dem.origin_m, dem.cell_size_m,
                                 model.aspect, diameters_m=dg)
-    unres = unresolved_rocks(maps.rocks & ~maps.unknown, residual, known, dem.cell_size_m, det, fp,
+    unres = unresolved_rocks(rocks_e, residual, known, dem.cell_size_m, det, fp,
                              config.thresholds, config.lander_model, lander.orientations_rad,
                              lander.orientation_index, lander.tilt_rad,
                              lander.evaluated & (lander.p_safe * foot.p >= P_FLOOR), model,
                              float(np.nanmedian(np.broadcast_to(thr, dem.shape)[known])) if known.any() else math.nan,
-                             known & ~ndimage.binary_dilation(maps.slants & ~maps.unknown, np.ones((3, 3), bool)),
+                             known & ~ndimage.binary_dilation(slants_e, np.ones((3, 3), bool)),
                              dg)
     geo = lander.p_safe * foot.p
     return SiteSafety(geo * unres.p, geo, lander, foot, unres)

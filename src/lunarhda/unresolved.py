@@ -98,7 +98,7 @@ from functools import lru_cache
 import numpy as np
 from scipy import ndimage, optimize, signal, special
 
-from ._validate import in_range, non_negative, positive
+from ._validate import in_range, non_negative, one_of, positive
 
 __all__ = ["RockModel", "UnresolvedRocks", "unresolved_rocks", "critical_areas", "gr_density",
            "ABUNDANCE_RANGE", "parse_rock_abundance"]
@@ -109,6 +109,8 @@ _K_GRID = 32
 _Q_GRID = 6
 #: ``RockModel.shape``
 SHAPES = ("free", "golombek-rapp")
+#: ``RockModel.bound``
+BOUNDS = ("quantile", "plausible")
 _N_MAX = 200                                # window counts above this are scored as this many
 
 #: diameters the planted-rock detectability and the population integrals use (m): from
@@ -179,6 +181,14 @@ class RockModel:
         detections pin the population down this is its P; where they cannot (a sampling
         that sees few of the rocks that matter) it is the pessimistic end. None: the
         posterior mean.
+    bound : {"quantile", "plausible"}
+        How ``credibility`` bounds P_unresolved. ``"quantile"``: the quantile above, under the
+        populations' posterior weights (their prior shares count: a population that the
+        prior gives less than ``1 - credibility`` escapes it however well it fits).
+        ``"plausible"``: the smallest P of every population whose likelihood (the map's count
+        and the site's window, the prior left out) is within the ``credibility`` profile-
+        likelihood cut of the best (``chi2(1).ppf(credibility) / 2`` in log): what the data do
+        not exclude, whatever the prior thought of it.
     """
 
     abundance: float | str = "auto"
@@ -190,8 +200,10 @@ class RockModel:
     q_range: tuple[float, float] = (1.8, 20.0)
     credibility: float | None = 0.9
     bands: float = 0.2
+    bound: str = "quantile"
 
     def __post_init__(self):
+        one_of("bound", self.bound, BOUNDS)
         if self.shape not in SHAPES:
             raise ValueError(f"unknown rock population shape {self.shape!r}; choose one of "
                              f"{', '.join(map(repr, SHAPES))}")
@@ -218,7 +230,8 @@ class RockModel:
     def to_record(self) -> dict:
         return {"abundance": self.abundance, "aspect": self.aspect, "window_m": self.window_m,
                 "k_range": list(self.k_range), "rock_free": self.rock_free, "shape": self.shape,
-                "q_range": list(self.q_range), "credibility": self.credibility, "bands": self.bands}
+                "q_range": list(self.q_range), "credibility": self.credibility, "bands": self.bands,
+                "bound": self.bound}
 
 
 #: centres (m) and log-width of the banded populations (``RockModel.bands``)
@@ -735,9 +748,18 @@ def unresolved_rocks(rocks: np.ndarray, residual_m: np.ndarray, known: np.ndarra
                            np.ascontiguousarray(p_site), np.log(w + 1e-300), np.ascontiguousarray(dens),
                            np.ascontiguousarray(A), oi, lev_t, breaks, mu_ref, float(mu0), float(alpha),
                            float(pi0), under, lgam,
-                           -1.0 if model.credibility is None else 1.0 - float(model.credibility), ok, p, p_und)
+                           -1.0 if model.credibility is None else 1.0 - float(model.credibility),
+                           np.log(prior), _plausible_cut(model), ok, p, p_und)
     return UnresolvedRocks(p, p_und, under, model, k_mean, k_lo, k_hi, pi0, alpha, n_pos, n_neg,
                            area_known, float(win), float(h_break), detect_h, float(threshold_m))
+
+
+def _plausible_cut(model: RockModel) -> float:
+    """``RockModel.bound="plausible"``: the log-likelihood cut (0: the quantile rule)."""
+    if model.bound != "plausible" or model.credibility is None:
+        return 0.0
+    from scipy import stats
+    return 0.5 * float(stats.chi2.ppf(float(model.credibility), 1))
 
 
 def _k_posterior(n: int, lam: np.ndarray, disp: float, prior: np.ndarray | None = None) -> np.ndarray:
@@ -754,7 +776,8 @@ def _k_posterior(n: int, lam: np.ndarray, disp: float, prior: np.ndarray | None 
 def local_posterior_reference(N: int, N_neg: int, a_c: float, e_rock: float, p_site: np.ndarray,
                               log_w: np.ndarray, dens: np.ndarray, area: np.ndarray, breaks: np.ndarray,
                               mu_ref: np.ndarray, mu0: float, alpha: float, pi0: float,
-                              n_under: int, quantile: float | None = None) -> tuple[float, float]:
+                              n_under: int, quantile: float | None = None, log_prior: np.ndarray | None = None,
+                              cut: float = 0.0) -> tuple[float, float]:
     """One cell of ``core.unresolved.local_posterior`` by numerical integration (the oracle).
 
     Everything the kernel does in closed form is integrated here with ``scipy.integrate.quad``:
@@ -783,6 +806,11 @@ def local_posterior_reference(N: int, N_neg: int, a_c: float, e_rock: float, p_s
     quantile : float or None
         ``1 - RockModel.credibility``: P is that quantile of the populations' own P under
         their posterior weights (None: the posterior mean).
+    log_prior : (K,) float array or None
+        The grid's log prior shares (``cut`` > 0).
+    cut : float
+        > 0: ``RockModel.bound="plausible"``: the smallest own P of the populations whose
+        log-likelihood (weight less prior) is within ``cut`` of the largest.
 
     Returns
     -------
@@ -822,6 +850,10 @@ def local_posterior_reference(N: int, N_neg: int, a_c: float, e_rock: float, p_s
     mean = pu * (1.0 - q_t / den_t) ** min(n_under, 50)
     if quantile is None:
         return mean, pu
+    if cut > 0.0:
+        ll = np.log(np.maximum(np.asarray(weight), 1e-300)) - np.asarray(log_prior)
+        keep = ll >= ll.max() - cut
+        return min(float(np.min(np.asarray(own)[keep])), mean), pu
     order = np.argsort(own)
     cw = np.cumsum(np.asarray(weight)[order]) / np.sum(weight)
     pq = float(np.asarray(own)[order][min(int(np.searchsorted(cw, quantile - 1e-12)), len(own) - 1)])

@@ -204,7 +204,7 @@ def log_false_alarms(m: int, n_neg: int, a_c: float) -> float:
 
 @njit(parallel=True)
 def local_posterior(N, N_neg, a_c, e_rock, p_det, lw, dens, Aot, o_idx, t_idx, breaks, mu_ref, mu0, alpha, pi0,
-                    n_under, lgam_a, quantile, ok, p_out, pu_out):
+                    n_under, lgam_a, quantile, log_prior, cut, ok, p_out, pu_out):
     """The posterior of every cell (``lunarhda.unresolved`` docstring; ``local_posterior_reference``
     is the plain-Python oracle).
 
@@ -243,6 +243,12 @@ def local_posterior(N, N_neg, a_c, e_rock, p_det, lw, dens, Aot, o_idx, t_idx, b
     quantile : float
         In (0, 1): the cell's P is this quantile of the populations' own P under their
         posterior weights (a credible lower bound); 0 or less: the posterior mean.
+    log_prior : (K,) float array
+        Log prior shares of the grid (``cut`` > 0).
+    cut : float
+        > 0 (with ``quantile`` > 0): instead of the quantile, the smallest own P of the
+        populations whose log-likelihood (``log weight - log_prior``) is within ``cut`` of
+        the largest (``RockModel.bound="plausible"``).
     ok : (rows, cols) bool array
         Cells to evaluate (others 0).
     p_out, pu_out : (rows, cols) float arrays, written
@@ -320,14 +326,23 @@ def local_posterior(N, N_neg, a_c, e_rock, p_det, lw, dens, Aot, o_idx, t_idx, b
                 for k in range(K):
                     wk[k] = math.exp(dens_l[k] - mden) / sd
                     pk[k] = min(math.exp(num_l[k] - dens_l[k]), 1.0) * (1.0 - qk[k]) ** nu
-                order = np.argsort(pk)
-                acc = 0.0
-                pq = pk[order[K - 1]]
-                for i in range(K):
-                    acc += wk[order[i]]
-                    if acc >= quantile:
-                        pq = pk[order[i]]
-                        break
+                if cut > 0.0:
+                    lmax = -math.inf
+                    for k in range(K):
+                        lmax = max(lmax, dens_l[k] - log_prior[k])
+                    pq = 1.0
+                    for k in range(K):
+                        if dens_l[k] - log_prior[k] >= lmax - cut:
+                            pq = min(pq, pk[k])
+                else:
+                    order = np.argsort(pk)
+                    acc = 0.0
+                    pq = pk[order[K - 1]]
+                    for i in range(K):
+                        acc += wk[order[i]]
+                        if acc >= quantile:
+                            pq = pk[order[i]]
+                            break
                 pu_out[r, c] = pu
                 p_out[r, c] = min(pq, pu * (1.0 - sq / sd) ** nu)
             else:
