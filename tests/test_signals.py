@@ -215,3 +215,30 @@ def test_exit_codes_of_the_console_script(tmp_path, argv, code):
     assert "Traceback" not in r.stderr
     if code:
         assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_debug_before_the_subcommand_and_the_debug_variable_mean_what_they_say(tmp_path):
+    # issue 26: `lunarhda --debug designate ...` was ignored and LUNARHDA_DEBUG=0 turned
+    # tracebacks on; an unknown value of the variable is one line, exit 2, nothing written
+    code = ("import sys, lunarhda.pipeline as p\n"
+            "def boom(*a, **k): raise ZeroDivisionError('planted')\n"
+            "p.fit_planes = boom\n"
+            "from lunarhda.cli import console_main\n"
+            "sys.argv = ['lunarhda'] + sys.argv[3:] + ['designate', sys.argv[1], '--out', sys.argv[2], "
+            "'--no-figures']\n"
+            "console_main()\n")
+    rng = np.random.default_rng(0)
+    np.save(tmp_path / "c.npy", np.column_stack([rng.uniform(0, 30, 500), rng.uniform(0, 30, 500),
+                                                 np.zeros(500)]))
+    base = [sys.executable, "-c", code, str(tmp_path / "c.npy"), str(tmp_path / "o")]
+    env = {k: v for k, v in os.environ.items() if k != "LUNARHDA_DEBUG"}
+    r = subprocess.run(base + ["--debug"], capture_output=True, text=True, env=env)
+    assert r.returncode == 1 and "Traceback" in r.stderr and "ZeroDivisionError: planted" in r.stderr
+    for value, traceback in (("0", False), ("off", False), ("", False), ("1", True), ("TRUE", True)):
+        r = subprocess.run(base, capture_output=True, text=True, env={**env, "LUNARHDA_DEBUG": value})
+        assert r.returncode == 1 and ("Traceback" in r.stderr) == traceback, (value, r.stderr)
+    r = subprocess.run(base, capture_output=True, text=True, env={**env, "LUNARHDA_DEBUG": "maybe"})
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "lunarhda: error: environment variable LUNARHDA_DEBUG='maybe': expected 1/true/yes/on or 0/false/no/off"]
+    assert not (tmp_path / "o").exists()

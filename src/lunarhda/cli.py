@@ -8,8 +8,9 @@ dataclasses. Its contract:
   interrupted (Ctrl-C). A closed stdout (``| head``) does not change the code.
 * every error is one line on stderr, ``lunarhda: error: ...``, naming the problem and
   the offending value; nothing is written (outputs are staged and swapped in whole);
-  ``--debug`` (or ``LUNARHDA_DEBUG=1``) shows the traceback instead. An unexpected
-  failure says ``internal error`` and points to ``--debug``.
+  ``--debug`` (before or after the subcommand) or ``LUNARHDA_DEBUG=1`` (1/true/yes/on;
+  0/false/no/off or unset: off; any other value is refused) shows the traceback
+  instead. An unexpected failure says ``internal error`` and points to ``--debug``.
 * long computations run in a worker thread so that Ctrl-C stops any command within
   about a second, and print what they are doing with an estimate of how long it takes.
 """
@@ -290,8 +291,26 @@ def _silence_stdout():
 
 # ------------------------------------------------------------------ options
 
+_TRUE = ("1", "true", "yes", "on")
+_FALSE = ("", "0", "false", "no", "off")
+
+
+def _env_flag(name: str) -> bool:
+    """An on/off environment variable: 1/true/yes/on or 0/false/no/off (any case; unset or
+    empty is off); anything else is refused, naming the variable and its value."""
+    raw = os.environ.get(name, "")
+    v = raw.strip().lower()
+    if v in _TRUE:
+        return True
+    if v in _FALSE:
+        return False
+    raise ValueError(f"environment variable {name}={raw!r}: expected 1/true/yes/on or 0/false/no/off")
+
+
 def _add_common(p):
-    p.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    # SUPPRESS: a subcommand's own (unset) --debug must not undo the one before the subcommand
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help="show the traceback of an error")
 
 
 def _add_hda_options(p, d):
@@ -1327,7 +1346,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         _err_line("interrupted")
         return EXIT_INTERRUPTED
-    debug = bool(getattr(args, "debug", False) or os.environ.get("LUNARHDA_DEBUG"))
+    try:
+        debug = bool(getattr(args, "debug", False)) or _env_flag("LUNARHDA_DEBUG")
+    except ValueError as exc:
+        _err_line(f"error: {exc}")
+        return EXIT_USAGE
     try:
         with warnings.catch_warnings():
             if not debug:  # a library's warning is one line like ours, not a source excerpt
