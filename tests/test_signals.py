@@ -185,24 +185,31 @@ def test_sigint_during_an_in_process_campaign(tmp_path):
     assert all(n.endswith(".parquet") for n in parts)
 
 
-def test_internal_error_is_one_line_and_debug_shows_the_traceback(tmp_path):
-    # an unexpected exception deep inside: one line pointing to --debug; --debug shows it
+def _planted_failure(tmp_path, argv_expr: str) -> list[str]:
+    """A command line that runs ``designate`` on a small cloud with the plane fit replaced by
+    one that raises (an unexpected internal error); ``argv_expr`` builds ``sys.argv`` from
+    the cloud (``sys.argv[1]``), the output (``sys.argv[2]``) and extra arguments."""
     code = ("import sys, lunarhda.pipeline as p\n"
             "def boom(*a, **k): raise ZeroDivisionError('planted')\n"
             "p.fit_planes = boom\n"
             "from lunarhda.cli import console_main\n"
-            "sys.argv = ['lunarhda', 'designate', sys.argv[1], '--out', sys.argv[2], '--no-figures'] + sys.argv[3:]\n"
+            f"sys.argv = {argv_expr}\n"
             "console_main()\n")
     rng = np.random.default_rng(0)
     np.save(tmp_path / "c.npy", np.column_stack([rng.uniform(0, 30, 500), rng.uniform(0, 30, 500),
                                                  np.zeros(500)]))
-    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "c.npy"), str(tmp_path / "o")],
-                       capture_output=True, text=True)
+    return [sys.executable, "-c", code, str(tmp_path / "c.npy"), str(tmp_path / "o")]
+
+
+def test_internal_error_is_one_line_and_debug_shows_the_traceback(tmp_path):
+    # an unexpected exception deep inside: one line pointing to --debug; --debug shows it
+    base = _planted_failure(tmp_path, "['lunarhda', 'designate', sys.argv[1], '--out', sys.argv[2], "
+                                      "'--no-figures'] + sys.argv[3:]")
+    r = subprocess.run(base, capture_output=True, text=True)
     assert r.returncode == 1
     assert r.stderr.strip().splitlines() == [
         "lunarhda: internal error: ZeroDivisionError: planted (run with --debug for the traceback)"]
-    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "c.npy"), str(tmp_path / "o"), "--debug"],
-                       capture_output=True, text=True)
+    r = subprocess.run(base + ["--debug"], capture_output=True, text=True)
     assert r.returncode == 1 and "Traceback" in r.stderr and "ZeroDivisionError: planted" in r.stderr
     assert not (tmp_path / "o").exists()
 
@@ -220,17 +227,8 @@ def test_exit_codes_of_the_console_script(tmp_path, argv, code):
 def test_debug_before_the_subcommand_and_the_debug_variable_mean_what_they_say(tmp_path):
     # issue 26: `lunarhda --debug designate ...` was ignored and LUNARHDA_DEBUG=0 turned
     # tracebacks on; an unknown value of the variable is one line, exit 2, nothing written
-    code = ("import sys, lunarhda.pipeline as p\n"
-            "def boom(*a, **k): raise ZeroDivisionError('planted')\n"
-            "p.fit_planes = boom\n"
-            "from lunarhda.cli import console_main\n"
-            "sys.argv = ['lunarhda'] + sys.argv[3:] + ['designate', sys.argv[1], '--out', sys.argv[2], "
-            "'--no-figures']\n"
-            "console_main()\n")
-    rng = np.random.default_rng(0)
-    np.save(tmp_path / "c.npy", np.column_stack([rng.uniform(0, 30, 500), rng.uniform(0, 30, 500),
-                                                 np.zeros(500)]))
-    base = [sys.executable, "-c", code, str(tmp_path / "c.npy"), str(tmp_path / "o")]
+    base = _planted_failure(tmp_path, "['lunarhda'] + sys.argv[3:] + ['designate', sys.argv[1], '--out', "
+                                      "sys.argv[2], '--no-figures']")
     env = {k: v for k, v in os.environ.items() if k != "LUNARHDA_DEBUG"}
     r = subprocess.run(base + ["--debug"], capture_output=True, text=True, env=env)
     assert r.returncode == 1 and "Traceback" in r.stderr and "ZeroDivisionError: planted" in r.stderr
