@@ -418,8 +418,10 @@ class HdaResult:
         if self.safety is None:
             return replace(self, config=cfg)
         t0 = time.perf_counter()
-        ev = _evidence(self.dem, cfg, self.regridded, None if self.detection is None else self.detection.geometry,
-                       self.planes, self.maps.margins)
+        ev = (self.assessment.evidence if self.assessment is not None and self.assessment.evidence is not None
+              else _evidence(self.dem, cfg, self.regridded,
+                             None if self.detection is None else self.detection.geometry, self.planes,
+                             self.maps.margins))
         assessment = assess_sites(self.dem, self.height_sigma, self.planes, self.maps, self.safety, cfg,
                                   self.regridded, evidence=ev)
         t1 = time.perf_counter()

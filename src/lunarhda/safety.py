@@ -29,8 +29,9 @@ import numpy as np
 from scipy import ndimage
 
 from .footrule import FootprintRuleSafety, footprint_rule_probability
+from .hazards import hazard_classes
 from .psafe import LanderSafety
-from .unresolved import UnresolvedRocks, diameters, planted_detectability, unresolved_rocks
+from .unresolved import UnresolvedRocks, diameters, hazard_height_m, planted_detectability, unresolved_rocks
 
 __all__ = ["SiteSafety", "assess_sites", "P_FLOOR"]
 
@@ -51,6 +52,9 @@ class SiteSafety:
     lander : LanderSafety
     footprint : FootprintRuleSafety
     unresolved : UnresolvedRocks
+    evidence : MarginMaps or None
+        The thresholds the unresolved factor detected rocks with (``assess_sites``), kept so
+        that another rock model reuses them.
     """
 
     p_safe: np.ndarray
@@ -58,6 +62,7 @@ class SiteSafety:
     lander: LanderSafety
     footprint: FootprintRuleSafety
     unresolved: UnresolvedRocks
+    evidence: object = None
 
     def at(self, row: int, col: int) -> dict:
         """The factors at one cell (JSON-ready)."""
@@ -134,29 +139,24 @@ def assess_sites(dem, sigma_m, planes, maps, lander: LanderSafety, config, regri
         foot = FootprintRuleSafety(zero, nan, nan)
         unres = UnresolvedRocks(zero, zero, np.zeros(dem.shape, np.int64), config.rock_model, math.nan, math.nan,
                                 math.nan, math.nan, math.nan, 0, 0, 0.0, math.nan, math.nan, math.nan, math.nan)
-        return SiteSafety(zero, zero, lander, foot, unres)
+        return SiteSafety(zero, zero, lander, foot, unres, evidence)
     foot = footprint_rule_probability(dem.z_m, sigma_m, dem.cell_size_m, fp, config.thresholds, skip=skip)
     known = np.isfinite(dem.z_m)
     if evidence is None:
         thr = (maps.margins.rock_threshold_m if maps.margins is not None else float(config.thresholds.roughness_m))
-        rocks_e = maps.rocks & ~maps.unknown
-        slants_e = maps.slants & ~maps.unknown
+        rocks_e, slants_e, unknown = maps.rocks, maps.slants, maps.unknown
     else:
         thr = evidence.rock_threshold_m
-        fitted = np.isfinite(planes.slope_rad) & np.isfinite(planes.roughness_m)
-        with np.errstate(invalid="ignore"):
-            rocks_e = fitted & (planes.roughness_m > thr)
-            slants_e = fitted & (planes.slope_rad > evidence.slope_threshold_rad)
+        rocks_e, slants_e, unknown = hazard_classes(planes.slope_rad, planes.roughness_m, config.thresholds,
+                                                    margins=evidence)
+    rocks_e, slants_e = rocks_e & ~unknown, slants_e & ~unknown
     residual = dem.z_m - planes.z_smooth_m
     model = config.rock_model
     samp = None if regridded is None else regridded.sampling
     node_sig = samp.measurement_sigma_m if samp is not None else np.asarray(sigma_m, dtype=float)
     W = regridded.weight if regridded is not None else known.astype(float)
     pts = None if regridded is None else regridded.points_xy
-    lan = config.lander_model
-    h_break = min(float(config.thresholds.roughness_m), lan.clearance_m,
-                  (math.sqrt(2.0) if lan.legs == 4 else 1.5) * lan.pad_radius_m * math.tan(lan.tilt_tolerance_rad))
-    dg = diameters(h_break, model.aspect)
+    dg = diameters(hazard_height_m(config.thresholds, config.lander_model), model.aspect)
     det = planted_detectability(pts, W, np.broadcast_to(node_sig, dem.shape), thr, dem.origin_m, dem.cell_size_m,
                                 model.aspect, diameters_m=dg)
     unres = unresolved_rocks(rocks_e, residual, known, dem.cell_size_m, det, fp,
@@ -167,4 +167,4 @@ def assess_sites(dem, sigma_m, planes, maps, lander: LanderSafety, config, regri
                              known & ~ndimage.binary_dilation(slants_e, np.ones((3, 3), bool)),
                              dg)
     geo = lander.p_safe * foot.p
-    return SiteSafety(geo * unres.p, geo, lander, foot, unres)
+    return SiteSafety(geo * unres.p, geo, lander, foot, unres, evidence)

@@ -288,6 +288,19 @@ def _rules(footprint, thresholds, lander, orientations_rad) -> _Rules:
                   0.5 * float(lander.pad_diameter_m), lever * math.tan(float(lander.tilt_tolerance_rad)))
 
 
+def hazard_height_m(thresholds, lander) -> float:
+    """The smallest rock height that breaks a rule at a level site (m): the roughness
+    tolerance, the belly clearance or the pad rise that tilts the lander to its tolerance."""
+    r = _rules(_NoFootprint, thresholds, lander, ())
+    return min(r.roughness_m, r.clearance_m, r.pad_rise_m)
+
+
+class _NoFootprint:
+    """Stands in for the footprint where only the heights of ``_rules`` are wanted."""
+    radius_m = math.nan
+    shape = "disk"
+
+
 #: tilt levels of the pad rule: the site's tilt as a fraction of the tolerance, rounded up
 TILT_LEVELS = 4
 
