@@ -123,6 +123,26 @@ def test_nan_rows_dropped_with_warning(capsys, tmp_path, cloud):
     assert "warning: dropped 7 rows with NaN or infinite coordinates" in err
 
 
+@pytest.mark.parametrize("fill,says", [(-9999.0, "30 points at z = -9999 m, a nodata fill"),
+                                       (-32768.0, "30 points at z = -32768 m, a nodata fill"),
+                                       (1e30, "heights up to 1e+30 m are implausible"),
+                                       (-3.4028234663852886e38, "heights up to 3.4e+38 m are implausible")])
+def test_nodata_fill_heights_in_a_cloud_are_refused(capsys, tmp_path, cloud, fill, says):
+    # an undeclared fill is not ground: one line naming the value, exit 1, nothing written
+    import hashlib
+
+    _, pts = cloud
+    p = pts.copy()
+    p[::100, 2] = fill
+    np.save(tmp_path / "f.npy", p)
+    before = hashlib.sha256((tmp_path / "f.npy").read_bytes()).hexdigest()
+    assert main(["designate", str(tmp_path / "f.npy"), "--out", str(tmp_path / "f"), "--no-figures"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0] and "nodata" in err[0]
+    assert not (tmp_path / "f").exists()
+    assert hashlib.sha256((tmp_path / "f.npy").read_bytes()).hexdigest() == before
+
+
 def test_console_script_entry_point(tmp_path):
     exe = os.path.join(os.path.dirname(sys.executable), "lunarhda")
     r = subprocess.run([exe, "designate", str(tmp_path / "nope.ply"), "--out", str(tmp_path / "o")],

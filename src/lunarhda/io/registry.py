@@ -59,6 +59,9 @@ FORMATS = {f.name: f for f in (
 MAX_COORDINATE_M = 1e8
 #: largest plausible elevation magnitude (m): planetary relief is within +-25 km
 MAX_ELEVATION_M = 1e6
+#: nodata fills within that range (GDAL/ESRI -9999, int16 -32767 and -32768): a point at
+#: exactly one of them is a fill, not a return (larger fills fail MAX_ELEVATION_M)
+NODATA_FILLS_M = (-9999.0, -32767.0, -32768.0)
 
 
 def check_plausible(pts_m: np.ndarray, path: str):
@@ -73,6 +76,11 @@ def check_plausible(pts_m: np.ndarray, path: str):
     if zbig > MAX_ELEVATION_M:
         raise InputError(f"{path}: heights up to {zbig:.3g} m are implausible (an undeclared nodata value, "
                          "or wrong units?)")
+    fill = np.isin(pts_m[:, 2], NODATA_FILLS_M)
+    if fill.any():
+        v = float(pts_m[np.flatnonzero(fill)[0], 2])
+        raise InputError(f"{path}: {int(fill.sum())} points at z = {v:g} m, a nodata fill value, not ground: "
+                         "remove them from the cloud")
 
 
 def check_plausible_dem(dem: Dem, path: str):
