@@ -709,7 +709,7 @@ def _(s, w):
     pts = np.column_stack([rng.uniform(0, 30, 300), rng.uniform(0, 30, 300), np.zeros(300)])
     pts[7] = [1e300, 0, 0]
     return _des(_file(w, "far.npy", pts), w), []
-@case("dem-undeclared-nodata", 1, "elevations up to 3.4e+38 m are implausible")
+@case("dem-undeclared-nodata", 1, "cells hold -3.4e+38, a common nodata fill value")
 def _(s, w):
     from rasterio.transform import from_origin
     z = np.zeros((30, 30), np.float32)

@@ -613,7 +613,7 @@ def cmd_scan(a) -> int:
     reporter = _Reporter(enabled=True)
 
     def work():
-        dem = read_dem(a.dem, a.cell_size, max_cells=a.max_cells)
+        dem = read_dem(a.dem, a.cell_size, max_cells=a.max_cells, nodata=a.nodata)
         reporter(f"tracing {rays:,} rays", rays * 2e-6)
         return dem, scan(dem, cfg, rng=a.seed)
 
@@ -651,7 +651,7 @@ def _read_options(a) -> dict:
         if a.intrinsics:
             opts["depth_scale_m"] = a.depth_scale   # overrides the file's
     names = {"topic": "topic", "index": "index", "time_ns": "time_ns", "crs": "crs", "cell_size": "cell_size_m",
-             "band": "band", "z_unit": "z_unit", "format": "format"}
+             "band": "band", "z_unit": "z_unit", "format": "format", "nodata": "nodata"}
     for arg, opt in names.items():
         if getattr(a, arg) is not None:
             opts[opt] = getattr(a, arg)
@@ -896,6 +896,8 @@ def _add_map_parser(sub):
                    help="sample type of the float rasters (default %(default)s)")
     m.add_argument("--band", type=_num(int, 1, lo_open=False), default=D.band, metavar="N",
                    help="elevation band of a multi-band raster")
+    m.add_argument("--nodata", type=_num(float), default=D.nodata, metavar="V",
+                   help="declare a stored value as nodata (unknown), e.g. --nodata -9999, beside any the file declares")
     m.add_argument("--z-unit", choices=sorted(Z_UNITS), default=D.z_unit, metavar="UNIT",
                    help="elevation unit when the file does not say (default: the CRS's unit)")
     where = m.add_mutually_exclusive_group()
@@ -931,7 +933,7 @@ def cmd_map(a) -> int:
                   thresholds=HazardThresholds.from_degrees(a.slope_tol, a.roughness_tol),
                   strategy=a.strategy)
     cfg = replace(D, hda=hda, tile=a.tile, sites=a.sites, min_separation_m=a.min_separation,
-                  seed=a.seed, dtype=a.dtype, band=a.band, z_unit=a.z_unit)
+                  seed=a.seed, dtype=a.dtype, band=a.band, z_unit=a.z_unit, nodata=a.nodata)
     if a.height_sigma is not None and a.lander is None:
         raise UsageError("--height-sigma applies with --lander")
     hook = None
@@ -1189,6 +1191,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="points file (.npy, N x 3, m)")
     s.add_argument("--cell-size", type=_num(float, 0), default=None, metavar="M",
                    help="cell size of a .npy DEM, m")
+    s.add_argument("--nodata", type=_num(float), default=None, metavar="V",
+                   help="declare a stored value as nodata (unknown), e.g. --nodata -9999, beside any the file declares")
     s.add_argument("--altitude", type=_num(float, 0, hi=1e7, hi_open=False), default=lid.altitude_m, metavar="M")
     s.add_argument("--fov", type=_num(float, 0, hi=120), default=math.degrees(lid.fov_rad), metavar="DEG")
     s.add_argument("--samples", type=_num(int, 1), default=lid.samples, metavar="N",
@@ -1239,6 +1243,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cell size of a .npy DEM or an ungeoreferenced raster, m")
     g.add_argument("--band", type=_num(int, 1, lo_open=False), default=None, metavar="N",
                    help="the elevation band of a multi-band raster (1-based)")
+    g.add_argument("--nodata", type=_num(float), default=None, metavar="V",
+                   help="declare a stored value as nodata (unknown), e.g. --nodata -9999, beside any the file declares")
     g.add_argument("--out", required=True, help="output directory")
     g.add_argument("--gsd", type=_num(float, 0), default=None, metavar="M",
                    help="grid spacing, m (default: mean point spacing, or the DEM's)")

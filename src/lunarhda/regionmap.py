@@ -108,6 +108,7 @@ from .hazards import (distance_cost, get_strategy, hazard_classes, integrated_co
                       terrain_cost, weights_from_totals)
 from .io import (InputError, atomic_output, check_file, flush_behind, nan_to_none, write_json,
                  write_text)
+from .io.fills import declared_nodata_mask
 from .io.geotiff import heights_m, resolve_z_unit
 from .margins import MarginPolicy
 from .pipeline import HdaConfig
@@ -195,6 +196,9 @@ class RegionMapConfig:
     z_unit : str or None
         Elevation unit (``io.geotiff.Z_UNITS``) when the file does not say (band unit,
         vertical CRS); default: the horizontal unit, as ``io.read_dem`` assumes.
+    nodata : float or None
+        A stored value to read as nodata (unknown), beside the file's own nodata. A DTM
+        holding an undeclared fill (``io.fills``) is refused before any tile is computed.
     candidates_per_tile : int
         Sorted eligible cells a tile hands to the site ranking at a time.
     keep_parts : bool
@@ -210,6 +214,7 @@ class RegionMapConfig:
     compress: str = "auto"
     band: int | None = None
     z_unit: str | None = None
+    nodata: float | None = None
     candidates_per_tile: int = 4096
     keep_parts: bool = False
 
@@ -236,6 +241,8 @@ class RegionMapConfig:
             from .io.geotiff import z_unit_factor
 
             z_unit_factor(self.z_unit)
+        if self.nodata is not None and not (isinstance(self.nodata, (int, float)) and math.isfinite(self.nodata)):
+            raise ValueError(f"nodata must be a finite number or None, got {self.nodata!r}")
         positive_int("candidates_per_tile", self.candidates_per_tile, 16)
 
     @property
@@ -248,7 +255,7 @@ class RegionMapConfig:
     def to_record(self) -> dict:
         return {"hda": self.hda.to_record(), "tile": self.tile, "sites": self.sites,
                 "min_separation_m": self.separation_m, "seed": self.seed, "dtype": self.dtype,
-                "compress": self.compress, "band": self.band, "z_unit": self.z_unit,
+                "compress": self.compress, "band": self.band, "z_unit": self.z_unit, "nodata": self.nodata,
                 "candidates_per_tile": self.candidates_per_tile}
 
 
@@ -365,6 +372,7 @@ class _Grid:
     scale: float         # the band's scale and offset, then its unit in metres, as read_dem
     offset: float
     z_unit_m: float
+    declared_nodata: float | None = None   # the caller's nodata value (config.nodata)
 
     @property
     def n_tile_rows(self) -> int:
@@ -502,6 +510,9 @@ def _read_raw(ctx: _Context, src, r0: int, r1: int, c0: int, c1: int):
         why = " ".join(str(exc.__cause__ or exc).split())[:200]
         raise InputError(f"{ctx.path}: cannot read rows {r0}-{r1 - 1}, columns {c0}-{c1 - 1} "
                          f"(truncated or corrupt file?): {why}") from None
+    if g.declared_nodata is not None:
+        keep = ~declared_nodata_mask(data, g.declared_nodata)
+        valid = keep if valid is None else valid & keep
     return g.to_raster(data), (None if valid is None else g.to_raster(valid))
 
 
@@ -1398,6 +1409,40 @@ class _Progress:
 
 # --------------------------------------------------------------------------- validation
 
+def _scan_fills(src, grid: _Grid, dtype, path: str):
+    """Refuse a DTM with an undeclared nodata fill or implausible elevations, before any
+    tile: the rule of ``io.read_dem`` (``io.fills``), applied window by window over the
+    whole file (sentinel counts and extremes exact; the plateau test on a sample)."""
+    from rasterio.windows import Window
+
+    from .io.fills import FillScan
+    from .io.registry import MAX_ELEVATION_M
+
+    scan = FillScan(grid.rows * grid.cols, dtype, grid.scale * grid.z_unit_m)
+    band = grid.band
+    step = max(1, min(grid.rows, (1 << 24) // max(grid.cols, 1)))
+    for r0 in range(0, grid.rows, step):
+        w = Window(0, r0, grid.cols, min(step, grid.rows - r0))
+        try:
+            m = src.read(band, window=w, masked=True)
+        except Exception as exc:  # rasterio's IO errors: name the rows, as the tiles do
+            why = " ".join(str(getattr(exc, "__cause__", None) or exc).split())[:200]
+            raise InputError(f"{path}: cannot read rows {r0}-{r0 + w.height - 1} (truncated or corrupt "
+                             f"file?): {why}") from None
+        data, valid = m.data, ~np.ma.getmaskarray(m)
+        if grid.declared_nodata is not None:
+            valid &= ~declared_nodata_mask(data, grid.declared_nodata)
+        scan.update(data, valid)
+    scan.verdict(path)
+    if scan.n_valid:
+        with np.errstate(over="ignore", invalid="ignore"):   # a value its scale overflows is unknown
+            ext = max([e for v in (scan.lo, scan.hi)
+                       if math.isfinite(e := abs(v * grid.scale + grid.offset) * grid.z_unit_m)], default=0.0)
+        if ext > MAX_ELEVATION_M:
+            raise InputError(f"{path}: elevations up to {ext:.3g} m are implausible (an undeclared nodata "
+                             "value, or wrong units?)")
+
+
 def _open_input(path, config: RegionMapConfig) -> tuple[_Grid, dict]:
     """Open and check the DTM; returns its grid and a fingerprint for ``resume``.
 
@@ -1460,7 +1505,8 @@ def _open_input(path, config: RegionMapConfig) -> tuple[_Grid, dict]:
         grid = _Grid(rows, cols, float(s), config.tile, t.e < 0, t.a < 0,
                      (t.a, t.b, t.c, t.d, t.e, t.f), info.wkt if info is not None else None,
                      None if src.nodata is None else float(src.nodata), unit_m, b, scale, offset,
-                     z_unit_m)
+                     z_unit_m, config.nodata)
+        _scan_fills(src, grid, dt, path)
         st = os.stat(path)
         finger = {"path": os.path.abspath(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
                   "shape": [rows, cols], "transform": list(grid.transform), "crs": grid.crs_wkt,

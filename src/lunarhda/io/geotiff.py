@@ -19,6 +19,7 @@ import numpy as np
 from ..terrain import Dem
 from .crs import crs_info
 from .errors import InputError, ResourceError
+from .fills import check_fills, declared_nodata_mask
 from .points import read_npy_array
 from .writers import atomic_output
 
@@ -108,7 +109,7 @@ def heights_m(values: np.ndarray, valid: np.ndarray | None, scale: float, offset
     return z
 
 
-def _npy_dem(path: str, cell_size_m, crs, z_unit):
+def _npy_dem(path: str, cell_size_m, crs, z_unit, nodata=None):
     if cell_size_m is None:
         raise InputError(f"{path}: a .npy DEM needs a cell size (--cell-size)")
     z = read_npy_array(path)
@@ -119,15 +120,27 @@ def _npy_dem(path: str, cell_size_m, crs, z_unit):
     info = crs_info(crs, path) if crs is not None else None
     unit = info.unit_m if info is not None else 1.0
     zu = resolve_z_unit(path, info, "", z_unit, source)
-    z = np.asarray(z, dtype=np.float64)
-    z = np.where(np.isfinite(z), z * zu, np.nan)
+    valid = _declare_nodata(z, None, nodata, source)
+    check_fills(z, valid, path, zu)
+    z = heights_m(z, valid, 1.0, 0.0, zu)
     s = float(cell_size_m)
     source["cell_size_units"] = "metres" if info is None else f"{info.unit_name} (the declared CRS's)"
     return Dem(z, s * unit, (0.0, 0.0), info.wkt if info is not None else None, unit, source)
 
 
+def _declare_nodata(data: np.ndarray, valid, nodata, source: dict):
+    """``valid`` with the cells equal to the caller's ``nodata`` removed (recorded in ``source``)."""
+    if nodata is None:
+        return valid
+    hit = declared_nodata_mask(data, nodata)
+    source["nodata_declared"] = float(nodata)
+    source["nodata_declared_cells"] = int(hit.sum())
+    keep = ~hit
+    return keep if valid is None else valid & keep
+
+
 def read_dem_file(path: str, cell_size_m: float | None = None, *, max_cells: int | None = None,
-                  band: int | None = None, crs=None, z_unit: str | None = None) -> Dem:
+                  band: int | None = None, crs=None, z_unit: str | None = None, nodata=None) -> Dem:
     """Read a DEM from GeoTIFF or ``.npy`` (see the module docstring).
 
     Parameters
@@ -145,12 +158,16 @@ def read_dem_file(path: str, cell_size_m: float | None = None, *, max_cells: int
         Declare the CRS of a DEM that has none; a different CRS than the file's is an error.
     z_unit : str or None
         Declare the elevation unit (``Z_UNITS``).
+    nodata : float or None
+        Declare a stored value as nodata (unknown), beside any the file declares. An
+        undeclared fill (``io.fills``: a sentinel such as -9999, or a flat plateau far from
+        all other elevations) is refused, naming the value to declare.
     """
     ext = os.path.splitext(path)[1].lower()
     if ext == ".npy":
         if band is not None:
             raise InputError(f"{path}: --band applies to multi-band rasters, not to a .npy DEM")
-        return _npy_dem(path, cell_size_m, crs, z_unit)
+        return _npy_dem(path, cell_size_m, crs, z_unit, nodata)
     import rasterio
     from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 
@@ -219,6 +236,8 @@ def read_dem_file(path: str, cell_size_m: float | None = None, *, max_cells: int
         info = declared
     unit = info.unit_m if info is not None else 1.0
     z_unit_m = resolve_z_unit(path, info, unit_text, z_unit, source)
+    valid = _declare_nodata(data, valid, nodata, source)
+    check_fills(data, valid, path, float(scale) * z_unit_m)
     z = heights_m(data, valid, scale, offset, z_unit_m)
     source["z_unit_m"] = z_unit_m
     if info is None:

@@ -17,6 +17,7 @@ import numpy as np
 from ..terrain import Dem
 from .crs import crs_info
 from .errors import InputError, check_file
+from .fills import SENTINELS
 from .pointcloud import PointCloud
 
 __all__ = ["Format", "FORMATS", "read", "format_for", "check_plausible", "MAX_COORDINATE_M", "MAX_ELEVATION_M"]
@@ -36,7 +37,8 @@ class Format:
 
 
 FORMATS = {f.name: f for f in (
-    Format("npy", (".npy",), "points|dem", "terrain", ("crs", "z_unit", "cell_size_m", "max_cells", "max_points"),
+    Format("npy", (".npy",), "points|dem", "terrain", ("crs", "z_unit", "cell_size_m", "max_cells", "max_points",
+                                                      "nodata"),
            None, "NumPy array: (N, 3) points, or a 2-D DEM with cell_size_m"),
     Format("csv", (".csv",), "points", "terrain", ("crs", "z_unit", "max_points"), None,
            "text x, y, z (comma or whitespace separated, optional header naming x, y, z)"),
@@ -51,7 +53,7 @@ FORMATS = {f.name: f for f in (
     Format("bag", (".bag", ".db3", ".mcap"), "points", "camera", ("topic", "index", "time_ns", "max_points"),
            "ros", "ROS 1 / ROS 2 bag (file or directory) of sensor_msgs/PointCloud2"),
     Format("geotiff", (".tif", ".tiff"), "dem", "terrain",
-           ("cell_size_m", "max_cells", "band", "crs", "z_unit", "intrinsics", "depth_scale_m"), None,
+           ("cell_size_m", "max_cells", "band", "crs", "z_unit", "nodata", "intrinsics", "depth_scale_m"), None,
            "GeoTIFF DEM (rasterio); a TIFF with intrinsics is a depth image"),
 )}
 
@@ -59,9 +61,9 @@ FORMATS = {f.name: f for f in (
 MAX_COORDINATE_M = 1e8
 #: largest plausible elevation magnitude (m): planetary relief is within +-25 km
 MAX_ELEVATION_M = 1e6
-#: nodata fills within that range (GDAL/ESRI -9999, int16 -32767 and -32768): a point at
-#: exactly one of them is a fill, not a return (larger fills fail MAX_ELEVATION_M)
-NODATA_FILLS_M = (-9999.0, -32767.0, -32768.0)
+#: the nodata sentinels within that range (``io.fills.SENTINELS``: -9999, -32768, ...): a
+#: point at exactly one of them is a fill, not a return (larger fills fail MAX_ELEVATION_M)
+NODATA_FILLS_M = tuple(v for v in SENTINELS if abs(v) <= MAX_ELEVATION_M)
 
 
 def check_plausible(pts_m: np.ndarray, path: str):
@@ -87,7 +89,7 @@ def check_plausible_dem(dem: Dem, path: str):
     z = dem.z_m[np.isfinite(dem.z_m)]
     if z.size and float(np.max(np.abs(z))) > MAX_ELEVATION_M:
         raise InputError(f"{path}: elevations up to {float(np.max(np.abs(z))):.3g} m are implausible "
-                         "(an undeclared nodata value, or wrong units?)")
+                         "(an undeclared nodata value: declare it with --nodata V; or wrong units?)")
 
 
 _ALL_OPTIONS = sorted({o for f in FORMATS.values() for o in f.options})
@@ -186,9 +188,12 @@ def read(path, *, format: str | None = None, **options) -> PointCloud | Dem:
         if "cell_size_m" in opts:
             from .geotiff import read_dem_file
             dem = read_dem_file(path, opts["cell_size_m"], max_cells=opts.get("max_cells"), crs=opts.get("crs"),
-                                z_unit=opts.get("z_unit"))
+                                z_unit=opts.get("z_unit"), nodata=opts.get("nodata"))
             check_plausible_dem(dem, path)
             return dem
+        if "nodata" in opts:
+            raise InputError(f"option 'nodata' applies to DEMs (a .npy DEM with a cell size, GeoTIFF), not to "
+                             f"the points {path}: remove the fill points from the cloud")
         from .points import finite_rows, read_npy_array
         arr = read_npy_array(path, opts.get("max_points"))
         if arr.ndim == 2 and arr.shape[1] != 3 and min(arr.shape) >= 8 and arr.dtype.kind in "fiu":
@@ -256,6 +261,6 @@ def read(path, *, format: str | None = None, **options) -> PointCloud | Dem:
         raise InputError(f"option 'depth_scale_m' applies to depth images (give intrinsics), not to the DEM {path}")
     from .geotiff import read_dem_file
     dem = read_dem_file(path, opts.get("cell_size_m"), max_cells=opts.get("max_cells"), band=opts.get("band"),
-                        crs=opts.get("crs"), z_unit=opts.get("z_unit"))
+                        crs=opts.get("crs"), z_unit=opts.get("z_unit"), nodata=opts.get("nodata"))
     check_plausible_dem(dem, path)
     return dem
