@@ -613,6 +613,22 @@ def check_grid(shape: tuple[int, int], cell_size_m: float, config: "HdaConfig") 
                          f"{cell_size_m:g} m, larger than the {rows} x {cols} map")
 
 
+def check_lander_fits(lander: Lander, shape: tuple[int, int], cell_size_m: float) -> None:
+    """Refuse a lander wider than the map before any P(safe) work (it fits at no site).
+
+    A lander whose extent (pads and body, ``Lander.extent_m`` radius) spans more than the
+    map's smaller side has no site to be judged at; most often a length in the wrong
+    unit (a lander file in millimetres). Raises ``ValueError`` naming both sizes.
+    """
+    rows, cols = (int(v) for v in shape)
+    side_m = min(rows, cols) * float(cell_size_m)
+    across_m = 2.0 * lander.extent_m
+    if not across_m <= side_m:
+        raise ValueError(f"the lander {lander.name!r} is {across_m:g} m across (pads and body), wider than the "
+                         f"{rows * cell_size_m:g} x {cols * cell_size_m:g} m map: it fits at no site (a lander "
+                         f"length in the wrong unit, or the wrong map?)")
+
+
 def check_span(span_m, cell_size_m: float, config: "HdaConfig") -> None:
     """``check_grid`` for an extent (m) before its cell counts are integers.
 
@@ -670,6 +686,8 @@ def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, pro
     """The stages after the DEM. ``sigma``: ``(height_sigma or None, Sampling or None,
     description, warnings)`` from ``_sigma_for_dem`` / ``_regrid_with_sigma``."""
     check_grid(dem.shape, dem.cell_size_m, config)
+    if config.noise != "none" and config.lander is not None:   # the footprint's own lander: check_grid
+        check_lander_fits(config.lander_model, dem.shape, dem.cell_size_m)
     rng = as_rng(rng)
     timings = dict(timings or {})
     rows, cols = dem.shape
@@ -961,6 +979,7 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
             raise ValueError(f"points span no area in x, y (extent {span[0]:g} x {span[1]:g} m): a line or "
                              "a single point has no slope to measure")
         check_span(span, gsd, config)
+        _check_strip(pts, config)
         origin_m, shape = grid_for_points(pts, gsd)
     check_grid(shape, gsd, config)
     _note(progress, f"regridding {pts.shape[0]:,} points onto {shape[0]} x {shape[1]} cells at {gsd:g} m",
@@ -972,6 +991,23 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
     geom = _points_geometry(rg, pts)
     return _run_dem(rg.dem, config, rng, rg, {"regrid": 1e3 * (t1 - t0)}, progress, geometry=geom,
                     sigma=sigma, **extra)
+
+
+def _check_strip(pts: np.ndarray, config: "HdaConfig") -> None:
+    """Refuse points that lie along a line or a strip narrower than the footprint in any
+    direction (the principal axes of x, y), not only along x or y: no site fits on them,
+    and a bounding-box grid of a diagonal line is almost all unknown cells."""
+    xy = pts[:, :2] - pts[:, :2].mean(axis=0)
+    _, vecs = np.linalg.eigh(xy.T @ xy)
+    across = xy @ vecs[:, 0]
+    along = xy @ vecs[:, 1]
+    width = float(across.max() - across.min())
+    size = config.footprint.size_m
+    if not width >= size:
+        length = float(along.max() - along.min())
+        angle = round(float(np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1])))) % 180
+        raise ValueError(f"the points lie along a strip {width:.3g} m wide and {length:.3g} m long (at "
+                         f"{angle:.0f} deg from x), narrower than the {size:g} m footprint: no site fits on it")
 
 
 def _points_geometry(rg: Regridded, pts: np.ndarray) -> SamplingGeometry:

@@ -111,7 +111,7 @@ from .io import (InputError, atomic_output, check_file, flush_behind, nan_to_non
 from .io.fills import declared_nodata_mask
 from .io.geotiff import heights_m, resolve_z_unit
 from .margins import MarginPolicy
-from .pipeline import HdaConfig
+from .pipeline import HdaConfig, check_lander_fits
 from .planes import MapFrame, PlaneFitConfig, fit_planes, frame_window, midrange_m, tile_margin
 from .terrain import Dem
 
@@ -1415,7 +1415,7 @@ def _scan_fills(src, grid: _Grid, dtype, path: str):
     whole file (sentinel counts and extremes exact; the plateau test on a sample)."""
     from rasterio.windows import Window
 
-    from .io.fills import FillScan
+    from .io.fills import FillScan, check_known
     from .io.registry import MAX_ELEVATION_M
 
     scan = FillScan(grid.rows * grid.cols, dtype, grid.scale * grid.z_unit_m)
@@ -1433,6 +1433,7 @@ def _scan_fills(src, grid: _Grid, dtype, path: str):
         if grid.declared_nodata is not None:
             valid &= ~declared_nodata_mask(data, grid.declared_nodata)
         scan.update(data, valid)
+    check_known(scan.n_valid, grid.rows * grid.cols, path)
     scan.verdict(path)
     if scan.n_valid:
         with np.errstate(over="ignore", invalid="ignore"):   # a value its scale overflows is unknown
@@ -1622,6 +1623,12 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     parent = os.path.dirname(out_dir)
     positive("timeout_s", timeout_s)
     grid, finger = _open_input(path, config)
+    lander = getattr(site_probability, "lander", None)
+    if lander is not None and hasattr(lander, "extent_m"):
+        try:
+            check_lander_fits(lander, (grid.rows, grid.cols), grid.cell_size_m)
+        except ValueError as exc:
+            raise InputError(f"{path}: {exc}") from None
     record = {"version": _PART_VERSION, "input": finger, "config": config.to_record()}
     state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
     if state == "done":

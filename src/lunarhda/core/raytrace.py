@@ -22,6 +22,24 @@ def _gap(z, x0, y0, s, ox, oy, oz, bx, by, bz, t):
     return oz + bz * t - bilinear_at(z, x0, y0, s, ox + bx * t, oy + by * t)
 
 
+@njit
+def _box_span(ox, oy, bx, by, xa, ya, xb, yb):
+    """Ray parameters (t_in, t_out) over which (ox + bx t, oy + by t) lies in the box
+    [xa, xb] x [ya, yb], widened by one part in 1e9; t_in > t_out: never."""
+    t_in, t_out = -math.inf, math.inf
+    for o, b, lo, hi in ((ox, bx, xa, xb), (oy, by, ya, yb)):
+        pad = 1e-9 * (abs(lo) + abs(hi) + (hi - lo))
+        if b == 0.0:
+            if o < lo - pad or o > hi + pad:
+                return 1.0, 0.0
+        else:
+            u, v = (lo - pad - o) / b, (hi + pad - o) / b
+            if u > v:
+                u, v = v, u
+            t_in, t_out = max(t_in, u), min(t_out, v)
+    return t_in, t_out
+
+
 @njit(parallel=True)
 def raytrace_bilinear(z: np.ndarray, x0: float, y0: float, s: float,
                       z_min: float, z_max: float, origins: np.ndarray,
@@ -64,9 +82,18 @@ def raytrace_bilinear(z: np.ndarray, x0: float, y0: float, s: float,
         dt = t1 - t0 if h * (t1 - t0) <= 0.5 * s else 0.5 * s / h
         nsteps = max(1, int(math.ceil((t1 - t0) / dt)))
         dt = (t1 - t0) / nsteps
-        tp = t0
+        # march only the steps that can lie over the grid (outside it the gap is NaN and
+        # no crossing is taken): the same samples as the whole march, in O(grid side)
+        # steps whatever the cell size
+        ta, tb = _box_span(ox, oy, bx, by, x0, y0, x0 + (z.shape[1] - 1) * s, y0 + (z.shape[0] - 1) * s)
+        if not (ta <= tb and tb >= t0 and ta <= t1):
+            continue
+        ta, tb = max(ta, t0), min(tb, t1)
+        k0 = max(0, int(math.floor((ta - t0) / dt)) - 1)
+        k1 = min(nsteps, int(math.ceil((tb - t0) / dt)) + 1)
+        tp = t0 + k0 * dt
         fp = _gap(z, x0, y0, s, ox, oy, oz, bx, by, bz, tp)
-        for k in range(1, nsteps + 1):
+        for k in range(k0 + 1, k1 + 1):
             tc = t0 + k * dt
             fc = _gap(z, x0, y0, s, ox, oy, oz, bx, by, bz, tc)
             if fp > 0.0 and fc <= 0.0:

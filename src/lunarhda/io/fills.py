@@ -38,7 +38,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["SENTINELS", "FillScan", "check_fills", "declared_nodata_mask"]
+__all__ = ["SENTINELS", "FillScan", "check_fills", "check_known", "declared_nodata_mask"]
 
 #: stored values that are fills in common GIS and sensor software (GDAL, ArcGIS, ENVI,
 #: Surfer, PDS/ISIS, int16/uint16 extremes, float32/float64 extremes)
@@ -71,6 +71,12 @@ def _representable(dtype: np.dtype) -> list[tuple[float, np.generic]]:
             if np.isfinite(t):
                 out[float(t)] = t
     return list(out.items())
+
+
+def check_known(n_valid: int, n_cells: int, path: str):
+    """Refuse a DEM none of whose cells holds an elevation (one rule for every command)."""
+    if n_valid == 0:
+        raise InputError(f"{path}: the DEM has no finite elevation: every one of its {n_cells:,} cells is nodata")
 
 
 def declared_nodata_mask(values: np.ndarray, nodata) -> np.ndarray:

@@ -17,7 +17,7 @@ import numpy as np
 from ..terrain import Dem
 from .crs import crs_info
 from .errors import InputError, check_file
-from .fills import SENTINELS
+from .fills import SENTINELS, check_known
 from .pointcloud import PointCloud
 
 __all__ = ["Format", "FORMATS", "read", "format_for", "check_plausible", "MAX_COORDINATE_M", "MAX_ELEVATION_M"]
@@ -86,7 +86,9 @@ def check_plausible(pts_m: np.ndarray, path: str):
 
 
 def check_plausible_dem(dem: Dem, path: str):
+    """Refuse a DEM with no known cell, or with elevations no planetary map can hold."""
     z = dem.z_m[np.isfinite(dem.z_m)]
+    check_known(z.size, dem.z_m.size, path)
     if z.size and float(np.max(np.abs(z))) > MAX_ELEVATION_M:
         raise InputError(f"{path}: elevations up to {float(np.max(np.abs(z))):.3g} m are implausible "
                          "(an undeclared nodata value: declare it with --nodata V; or wrong units?)")
