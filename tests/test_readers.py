@@ -170,19 +170,21 @@ def test_designate_real_kinect_frame_picks_open_floor(tmp_path):
     assert rec["target_sensor_frame"]["z"] > 0.6
 
 
-def test_designate_kinect_default_levels_a_tilted_camera(tmp_path, capsys):
-    # the camera is 44 deg off nadir: the default (--level auto) must not take it as looking
-    # straight down (it would designate a point 5 cm up the box); it levels and says so
+def test_designate_kinect_default_keeps_the_tilt_as_a_slope(tmp_path, capsys):
+    # the camera is 44 deg off nadir, but a lone frame cannot tell that from a 44 deg slope
+    # (issue 26: levelling it away would report a hillside as flat): the default (--level
+    # auto) keeps the tilt as a slope, finds no safe site and says why and how to level it
+    # (--level estimate picks open floor: test_designate_real_kinect_frame_picks_open_floor)
     out = tmp_path / "auto"
-    assert main(["designate", FRAME + ".pcd", "--out", str(out), "--gsd", "0.01", *KINECT]) == 0
+    assert main(["designate", FRAME + ".pcd", "--out", str(out), "--gsd", "0.02", *KINECT]) == 3
     printed = capsys.readouterr().out
     rec = json.loads((out / "result.json").read_text())
-    assert rec["level"]["mode"] == "auto" and rec["level"]["estimated"]
-    assert "tilted 44." in rec["level"]["frame"] and "tilted 44." in printed
-    assert rec["level"]["dominant_plane_tilt_deg"] < 0.5
-    # levelling on the data makes slopes relative to the floor: said, not silent
-    assert len(rec["warnings"]) == 1 and "slopes are measured relative to that plane" in rec["warnings"][0]
-    assert _open_floor_clearance((rec["target"]["x"], rec["target"]["y"])) > 0.2
+    assert rec["level"]["mode"] == "auto" and not rec["level"]["estimated"]
+    assert "tilted 44.1 deg, is kept as a slope" in rec["level"]["frame"] and "kept as a slope" in printed
+    assert rec["level"]["dominant_plane_tilt_deg"] == pytest.approx(44.1, abs=0.5)
+    warns = [w for w in rec["warnings"] if not w.startswith("detection limit")]
+    assert len(warns) == 1 and "tilt cannot be told from a slope" in warns[0] and "--level estimate" in warns[0]
+    assert rec["status"] == "no_safe_site" and rec["reason"].endswith(rec["level"]["no_safe_site_note"])
 
 
 def test_level_auto_keeps_a_down_looking_camera_over_a_ramp():

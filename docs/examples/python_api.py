@@ -19,12 +19,13 @@ def main(out_dir: str) -> dict:
     found = {}
 
     # 1. A Kinect frame (PCD, camera frame). It must be levelled before hazards mean
-    #    anything: "auto" looks straight down unless the floor then appears tilted beyond
-    #    the slope tolerance, and levels on the floor instead (this camera is 44 deg off nadir).
+    #    anything. This camera is 44 deg off nadir over a level lab floor, which the frame
+    #    alone cannot tell from a 44 deg slope: "auto" would keep the tilt as a slope (no
+    #    safe site); "estimate" declares the dominant plane (the floor) level and levels on it.
     cloud = hda.read(os.path.join(DATA, "depth", "frame_20121214T142255.814212.pcd"))
     cfg = hda.HdaConfig(planes=hda.PlaneFitConfig(footprint=hda.Footprint(0.2)),
                         thresholds=hda.HazardThresholds.from_degrees(10.0, 0.02), gsd_m=0.01)
-    level = hda.level_points(cloud, "auto", slope_tolerance_rad=cfg.thresholds.slope_rad, rng=0)
+    level = hda.level_points(cloud, "estimate", slope_tolerance_rad=cfg.thresholds.slope_rad, rng=0)
     kinect = hda.run_hda(level, cfg, rng=0)
     print(cloud, "->", level.level_report["frame"])
     print(kinect)

@@ -1208,10 +1208,10 @@ def build_parser() -> argparse.ArgumentParser:
                                  "depth image (.png/.tif with intrinsics), ROS bag, or DEM GeoTIFF")
     g.add_argument("--format", choices=tuple(FORMATS), default=None, help="override the format chosen by extension")
     g.add_argument("--level", choices=LEVEL_MODES, default=None,
-                   help="sensor frame to level frame: auto (default for camera data: straight down "
-                        "unless the dominant plane is then tilted beyond the slope tolerance with no level "
-                        "plane left, then levelled on it), none, camera-down, or estimate (level on the "
-                        "dominant plane)")
+                   help="sensor frame to level frame: auto (default for camera data: straight down; "
+                        "without --pose a tilted ground plane cannot be told from a slope, so it is kept as "
+                        "one and the run warns), none, camera-down, or estimate (declare the dominant plane "
+                        "level and level on it)")
     g.add_argument("--ground-threshold", type=_num(float, 1e-6, lo_open=False, hi=1e3, hi_open=False),
                    default=None, metavar="M", help="inlier distance of the ground-plane fit (default 0.01)")
     g.add_argument("--intrinsics", default=None, metavar="FILE",

@@ -10,16 +10,30 @@
   inliers, then the smallest rotation that turns its normal (towards the sensor) into +z
   and a shift that puts it at z = 0. The result says that it was estimated.
 * ``level_points``: the choice between them for a ``PointCloud`` (``LEVEL_MODES``), with
-  ``"auto"``, the default for camera data: look straight down unless the dominant plane
-  is then tilted beyond the slope tolerance, in which case level on it. Whatever the
-  mode, the dominant plane's tilt in the frame used is measured and reported, and a
-  warning is raised when it exceeds the slope tolerance: a sensor assumed to look
+  ``"auto"``, the default for camera data: look straight down (the levelling rule below).
+  Whatever the mode, the dominant plane's tilt in the frame used is measured and reported,
+  and a warning is raised when it exceeds the slope tolerance: a sensor assumed to look
   straight down that did not would otherwise turn the whole floor into a slope, or hide
   a real one, without a word.
 
-A level frame estimated from the data measures slopes relative to the dominant plane: a
-uniformly tilted ground looks flat in it. Only a known attitude (``--pose``) gives
-absolute slopes; the report says which was used.
+The levelling rule (``"auto"``): a tilt of the dominant plane is removed only when the
+input explains it, and a lone camera frame does not: a camera tilted over level ground and
+a camera looking straight down at a uniform hillside see the same points. Without a pose
+(``--pose``) the cloud is therefore designated as a camera looking straight down would see
+it, a slope seen is a slope (the safe reading), and a dominant plane tilted beyond the slope
+tolerance gets one warning saying that the tilt cannot be told from a slope and how to level
+it if the camera was tilted (``--pose``, or ``--level estimate``); a ``no_safe_site`` reason
+says it too (``level_report["no_safe_site_note"]``). Nothing in the scene can stand in for
+the pose: a second plane parallel to the first (a table top over a floor) is a bedding step
+or a slab on a hillside as well, and a PCD ``VIEWPOINT`` is a convention of the writer (the
+real Kinect frame's, a half turn about x, is the straight-down convention, 44 deg from the
+camera's attitude), so neither levels. A level plane beside the tilted one (a floor beside a
+ramp) confirms the down-looking camera and is named in the report.
+
+A level frame estimated from the data (``"estimate"``, the user's declaration that the
+dominant plane is level) measures slopes relative to that plane: a uniformly tilted ground
+looks flat in it. Only a known attitude (``--pose``) gives absolute slopes; the report says
+which was used.
 """
 from __future__ import annotations
 
@@ -223,8 +237,9 @@ def level_points(cloud, mode: str = "auto", *, pose=None, slope_tolerance_rad: f
     pose : (position_m (3,), rpy_rad (3,)) or None
         A known sensor pose (camera data only); it replaces ``mode``.
     slope_tolerance_rad : float
-        The hazard slope tolerance: ``"auto"`` levels when the dominant plane is tilted
-        more than this, and any frame whose dominant plane is tilted more gets a warning.
+        The hazard slope tolerance: any frame whose dominant plane is tilted more than
+        this gets a warning (under ``"auto"``, the levelling rule's: the tilt is kept as a
+        slope, see the module docstring).
     threshold_m : float
         Inlier distance of the dominant-plane fit.
     rng : Generator, int or None
@@ -235,8 +250,9 @@ def level_points(cloud, mode: str = "auto", *, pose=None, slope_tolerance_rad: f
     PointCloud
         ``frame="level"`` for camera data (``level`` holds the transform), else the terrain
         cloud; ``level_report`` holds ``mode``, ``frame`` (what was used, in words),
-        ``dominant_plane_tilt_deg`` (in the frame used), ``dominant_plane_fraction`` and
-        ``warnings`` (a list of one-line strings).
+        ``dominant_plane_tilt_deg`` (in the frame used), ``dominant_plane_fraction``,
+        ``no_safe_site_note`` (``"auto"`` keeping a tilt as a slope: what a ``no_safe_site``
+        reason adds, else None) and ``warnings`` (a list of one-line strings).
     """
     one_of("level mode", mode, LEVEL_MODES)
     tol = positive("slope_tolerance_rad", slope_tolerance_rad)
@@ -244,6 +260,7 @@ def level_points(cloud, mode: str = "auto", *, pose=None, slope_tolerance_rad: f
     pts = cloud.points_m()
     camera = cloud.frame == "camera"
     warnings = []
+    note = None         # what a no_safe_site reason adds (the levelling rule: a tilt kept as a slope)
     if pose is not None:
         if not camera:
             raise ValueError(f"a sensor pose applies to camera data (PCD, depth images, bags), not to "
@@ -299,27 +316,37 @@ def level_points(cloud, mode: str = "auto", *, pose=None, slope_tolerance_rad: f
                             "tilted plane to be sloped ground; pass --pose (or --level estimate) if the "
                             "camera was tilted")
         else:
-            first = tilt
-            frame = estimate_level_frame(pts, rng, threshold_m=threshold_m)
-            level = frame.apply(pts)
-            words = (f"level frame estimated from the dominant ground plane (--level auto: looking straight "
-                     f"down, that plane was tilted {np.degrees(first):.1f} deg, beyond the "
-                     f"{np.degrees(tol):g} deg slope tolerance)")
-            warnings.append(f"--level auto levelled the cloud on its dominant plane (tilted {np.degrees(first):.1f} "
-                            "deg for a camera looking straight down): slopes are measured relative to that plane, "
-                            "so ground that is sloped as a whole looks flat; pass --pose for absolute slopes")
-            n, _, inl = dominant_plane(level, rng, threshold_m=threshold_m)
-            tilt, frac = float(np.arccos(min(1.0, abs(n[2])))), float(inl.mean())
+            note = (f"the ground plane is tilted {np.degrees(tilt):.1f} deg in the camera frame, and without a "
+                    "pose that tilt cannot be told from a slope, so --level auto kept it as one: if the camera "
+                    "was tilted over level ground, pass --pose x,y,z,roll,pitch,yaw (or --level estimate)")
+            words = (f"camera looking straight down: (x, -y, -z) (--level auto: the dominant plane, tilted "
+                     f"{np.degrees(tilt):.1f} deg, is kept as a slope: without a pose a tilt cannot be told "
+                     "from a slope)")
+            warnings.append(f"--level auto: the dominant plane ({100 * frac:.0f} % of the points) is tilted "
+                            f"{np.degrees(tilt):.1f} deg in the camera frame, beyond the {np.degrees(tol):g} deg "
+                            "slope tolerance, and without a pose the tilt cannot be told from a slope: it is "
+                            "designated as a slope seen by a camera looking straight down; if the camera was "
+                            "tilted over level ground, pass --pose x,y,z,roll,pitch,yaw (or --level estimate "
+                            "to level on that plane)")
     elif tilt > tol and (camera or cloud.crs is None):
-        hint = ("pass --pose, or --level estimate/auto" if camera else
+        hint = ("pass --pose, or --level estimate" if camera else
                 "check that z is up, or pass --level estimate")
         warnings.append(f"the dominant plane ({100 * frac:.0f} % of the points) is tilted {np.degrees(tilt):.1f} deg "
                         f"in the frame used ({short}), beyond the {np.degrees(tol):g} deg slope "
                         f"tolerance: if that plane is level ground, the frame is wrong ({hint})")
+    if frame is not None and frame.estimated:
+        removed = float(np.arccos(min(1.0, abs(frame.rotation[2, 2]))))  # the plane's tilt before levelling
+        if removed > tol:
+            warnings.append(f"--level estimate levelled the cloud on its dominant plane, tilted "
+                            f"{np.degrees(removed):.1f} deg in the {'camera' if camera else 'input'} frame and "
+                            "declared level: slopes are measured relative to that plane, so ground that is "
+                            "sloped as a whole looks flat; "
+                            + ("pass --pose for absolute slopes" if camera else
+                               "leave --level out for the input's own slopes"))
     report = {"mode": mode if pose is None else "pose", "frame": words,
               "estimated": bool(frame is not None and frame.estimated),
               "dominant_plane_tilt_deg": None if not np.isfinite(tilt) else float(np.degrees(tilt)),
-              "dominant_plane_fraction": frac, "warnings": warnings}
+              "dominant_plane_fraction": frac, "no_safe_site_note": note, "warnings": warnings}
     if frame is None:
         return cloud.with_points(cloud.points, level_report=report)
     return cloud.with_points(level, frame="level", crs=None, unit_m=1.0, z_unit_m=1.0, level=frame,

@@ -373,7 +373,7 @@ class HdaResult:
         if cfg.needs_psafe and self.safety is None:
             raise ValueError(f"strategy {strategy!r} needs P(safe), which this result does not have "
                              f"({self.noise})")
-        des = _designate(self.dem, self.planes, maps, cfg, self.assessment)
+        des = _designate(self.dem, self.planes, maps, cfg, self.assessment, self.level_report)
         t2 = time.perf_counter()
         tm = dict(self.timings_ms, hazards=1e3 * (t1 - t0), designation=1e3 * (t2 - t1))
         return replace(self, maps=maps, designation=des, config=cfg, timings_ms=tm)
@@ -401,7 +401,7 @@ class HdaResult:
             assessment = assess_sites(self.dem, self.height_sigma, self.planes, maps, self.safety, cfg, self.regridded,
                                       evidence=ev)
         t2 = time.perf_counter()
-        des = _designate(self.dem, self.planes, maps, cfg, assessment)
+        des = _designate(self.dem, self.planes, maps, cfg, assessment, self.level_report)
         t3 = time.perf_counter()
         tm = dict(self.timings_ms, hazards=1e3 * (t1 - t0), designation=1e3 * (t3 - t2))
         if self.safety is not None:
@@ -425,7 +425,7 @@ class HdaResult:
         assessment = assess_sites(self.dem, self.height_sigma, self.planes, self.maps, self.safety, cfg,
                                   self.regridded, evidence=ev)
         t1 = time.perf_counter()
-        des = _designate(self.dem, self.planes, self.maps, cfg, assessment)
+        des = _designate(self.dem, self.planes, self.maps, cfg, assessment, self.level_report)
         t2 = time.perf_counter()
         tm = dict(self.timings_ms, psafe_unresolved=1e3 * (t1 - t0), designation=1e3 * (t2 - t1))
         return replace(self, designation=des, config=cfg, timings_ms=tm, assessment=assessment)
@@ -571,7 +571,18 @@ def _evidence(dem: Dem, config: HdaConfig, regridded, geometry: SamplingGeometry
 
 
 def _designate(dem: Dem, planes: SmoothPlanes, maps: HazardMaps, cfg: HdaConfig,
-               assessment: SiteSafety | None) -> Designation:
+               assessment: SiteSafety | None, level_report: dict | None = None) -> Designation:
+    """The designation, its ``no_safe_site`` reason completed by the level frame's note (a
+    tilt that ``--level auto`` kept as a slope, ``lunarhda.level.level_points``)."""
+    des = _designate_cells(dem, planes, maps, cfg, assessment)
+    note = (level_report or {}).get("no_safe_site_note")
+    if des.ok or not note:
+        return des
+    return replace(des, reason=f"{des.reason}; {note}" if des.reason else note)
+
+
+def _designate_cells(dem: Dem, planes: SmoothPlanes, maps: HazardMaps, cfg: HdaConfig,
+                     assessment: SiteSafety | None) -> Designation:
     thr = cfg.min_psafe_value if assessment is not None else None
     if assessment is None and cfg.min_psafe == "auto" and cfg.noise != "none":
         # no P(safe) to certify a site with: the honest answer is that none is certified
@@ -706,7 +717,7 @@ def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, pro
         assessment = assess_sites(dem, sig, planes, maps, safety, config, regridded,
                                   evidence=_evidence(dem, config, regridded, geometry, planes, margins))
     t3 = time.perf_counter()
-    des = _designate(dem, planes, maps, config, assessment)
+    des = _designate(dem, planes, maps, config, assessment, level_report)
     t4 = time.perf_counter()
     timings.update(lmeds=1e3 * (t1 - t0), hazards=1e3 * (t2 - t1))
     if sig is not None:
