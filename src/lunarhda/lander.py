@@ -21,7 +21,6 @@ slope).
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import asdict, dataclass, fields, replace
@@ -48,7 +47,9 @@ class Lander:
         pad_diameter_m / 2].
     clearance_m : float, m
         Height of the belly above the resting plane (> 0): terrain higher than this
-        above the plane under the body strikes the lander.
+        above the plane under the body strikes the lander. At most the lander's width
+        (``2 * extent_m``) and at least a thousandth of ``extent_m``: beyond, a length is
+        in another unit and the lander is refused.
     tilt_tolerance_rad : float, rad
         Largest safe tilt of the resting plane, in (0, pi/4).
     name : str
@@ -74,7 +75,8 @@ class Lander:
             raise ValueError(f"pad_diameter_m must be < {spacing:g} m (the distance between "
                              f"neighbouring pad centres) so that pads do not overlap, got {self.pad_diameter_m!r}")
         in_range("body_radius_m", self.body_radius_m, 0.0, R + 0.5 * d, lo_open=True)
-        positive("clearance_m", self.clearance_m)
+        c = positive("clearance_m", self.clearance_m)
+        _check_clearance_scale(c, max(R + 0.5 * d, float(self.body_radius_m)))
         in_range("tilt_tolerance_rad", self.tilt_tolerance_rad, 0.0, math.pi / 4, lo_open=True, hi_open=True)
         if not isinstance(self.name, str) or not self.name:
             raise TypeError(f"name must be a non-empty string, got {self.name!r}")
@@ -132,13 +134,12 @@ class Lander:
                 text = fh.read()
         except OSError as e:
             raise ValueError(f"cannot read lander file {p!r}: {e.strerror}") from None
-        try:
-            if ext == ".json":
-                data = json.loads(text)
-            else:
-                import yaml
+        from .io.mappings import DuplicateKeyError, load_mapping_text
 
-                data = yaml.safe_load(text)
+        try:
+            data = load_mapping_text(text, ext, f"lander file {p!r}")
+        except DuplicateKeyError:
+            raise
         except ValueError as e:          # json.JSONDecodeError and yaml.YAMLError
             raise ValueError(f"lander file {p!r} is not valid {ext[1:].upper()}: {e}") from None
         except Exception as e:           # yaml.YAMLError does not derive from ValueError
@@ -179,6 +180,25 @@ class Lander:
             return cls(**data)
         except (TypeError, ValueError) as e:
             raise type(e)(f"{source}: {e}") from None
+
+
+def _check_clearance_scale(clearance: float, extent: float):
+    """Refuse a belly clearance off by a unit against the lander's own size (issue 26).
+
+    A belly higher than the lander is wide (``2 * extent``, pads and body) or lower than a
+    thousandth of its extent belongs to no lander: one of the lengths is in another unit
+    (a 30 m clearance on a 2.75 m lander is 30 cm, and makes every boulder harmless).
+    """
+    from .units import likely_unit
+
+    if clearance > 2.0 * extent:
+        raise ValueError(f"clearance_m {clearance:g} m is more than the lander is wide ({2.0 * extent:g} m across "
+                         f"pads and body): it reads like {likely_unit(clearance / (0.1 * extent))}; give every "
+                         "length in metres")
+    if clearance < 1e-3 * extent:
+        raise ValueError(f"clearance_m {clearance:g} m is under a thousandth of the lander's {extent:g} m extent "
+                         f"(pads and body): the lengths read like {likely_unit(extent / (clearance / 0.1))}; "
+                         "give every length in metres")
 
 
 # Thesis scale (Table 3.1): the "5 m footprint" is the pad-centre circle, four legs at

@@ -5,7 +5,6 @@ the camera frame: x right, y down, z forward (along the optical axis), metres.
 """
 from __future__ import annotations
 
-import json
 import os
 import re
 import xml.etree.ElementTree as ET
@@ -14,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError, check_file, require
+from .mappings import DuplicateKeyError, load_json, load_yaml
 
 __all__ = ["Intrinsics", "read_intrinsics", "read_depth_image", "depth_to_points"]
 
@@ -55,10 +55,10 @@ def read_intrinsics(path) -> Intrinsics:
         text = fh.read()
     try:
         if ext == ".json":
-            d = json.loads(text)
+            d = load_json(text, path)
         elif ext in (".yaml", ".yml"):
-            yaml = require("yaml", "yaml", "reading YAML intrinsics")
-            d = yaml.safe_load(text)
+            require("yaml", "yaml", "reading YAML intrinsics")
+            d = load_yaml(text, path)
         elif ext == ".xml":
             text = re.sub(r"<\?xml[^>]*\?>", "", text)
             # OpenNI writes <rgb> and <depth> side by side, with no single root element
@@ -76,7 +76,7 @@ def read_intrinsics(path) -> Intrinsics:
             raise InputError(f"{path}: intrinsics must be a mapping of fx, fy, cx, cy, got {type(d).__name__}")
         return Intrinsics(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]),
                           float(d.get("depth_scale", d.get("depth_scale_m", 0.001))))
-    except InputError:
+    except (InputError, DuplicateKeyError):
         raise
     except Exception as exc:  # KeyError, TypeError, ValueError, ParseError, YAMLError
         msg = " ".join(str(exc).split())
