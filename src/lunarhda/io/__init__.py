@@ -12,6 +12,10 @@ descriptions and units in the input's CRS, ``result.json``, ``target.geojson``).
 """
 from __future__ import annotations
 
+from ._projdata import use_rasterio_proj_data
+
+use_rasterio_proj_data()   # before GDAL opens a file: no "Cannot find proj.db" (see _projdata)
+
 from ..terrain import Dem
 from .crs import CrsInfo, crs_info
 from .errors import InputError, MissingExtraError, ResourceError, check_file, require
