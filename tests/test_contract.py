@@ -781,7 +781,7 @@ def test_no_safe_site_exits_3(tmp_path, samples):
     p = tmp_path / "steep.npy"
     np.save(p, pts)
     rc, out, err = _run(["designate", p, "--out", tmp_path / "o", "--no-figures", "--json"])
-    assert rc == 3 and all(line.startswith("lunarhda: warning: ") for line in err.splitlines())
+    assert rc == 3 and all(line.startswith(("lunarhda: warning: ", "lunarhda: note: ")) for line in err.splitlines())
     rec = json.loads(out)
     assert rec["status"] == "no_safe_site" and rec["target"] is None
     assert json.loads((tmp_path / "o" / "result.json").read_text())["status"] == "no_safe_site"

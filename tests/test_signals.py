@@ -150,8 +150,9 @@ def test_closed_stdout_is_not_an_error(tmp_path):
     pts = _dense_cloud(rng)
     np.save(tmp_path / "c.npy", pts)
     # like `lunarhda designate ... | head -c 0`: the reader is gone before we print
+    # --z-unit m: the heights' unit declared, so that no note says it was assumed (issue 26)
     proc = subprocess.Popen([EXE, "designate", str(tmp_path / "c.npy"), "--out", str(tmp_path / "o"),
-                             "--no-figures", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             "--no-figures", "--json", "--z-unit", "m"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     proc.stdout.close()
     err = proc.stderr.read().decode()
     proc.wait(timeout=120)
@@ -164,7 +165,7 @@ def test_no_stdout_at_all_is_not_an_error(tmp_path):
     rng = np.random.default_rng(0)
     np.save(tmp_path / "c.npy", _dense_cloud(rng))
     # like `lunarhda designate ... >&-`: the process starts with stdout closed
-    r = subprocess.run(f"{EXE} designate {tmp_path / 'c.npy'} --out {tmp_path / 'o'} --no-figures >&-",
+    r = subprocess.run(f"{EXE} designate {tmp_path / 'c.npy'} --out {tmp_path / 'o'} --no-figures --z-unit m >&-",
                        shell=True, capture_output=True, text=True)
     assert r.returncode == 0 and r.stderr == "", r.stderr
 

@@ -1470,6 +1470,8 @@ def _open_input(path, config: RegionMapConfig) -> tuple[_Grid, dict]:
                   "nodata": grid.nodata if grid.nodata is None or math.isfinite(grid.nodata)
                   else repr(grid.nodata)}
         warns = source.get("warnings", [])
+        # an assumed elevation unit (issue 26): said once the map is made (map_region's record)
+        finger["notes"] = list(source.get("notes", []))
     for w in warns:
         sys.stderr.write(f"lunarhda map: warning: {w}\n")
     return grid, finger
@@ -1576,7 +1578,9 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     parent = os.path.dirname(out_dir)
     positive("timeout_s", timeout_s)
     grid, finger = _open_input(path, config)
-    record = {"version": _PART_VERSION, "input": finger, "config": config.to_record()}
+    notes = finger.pop("notes")
+    # notes: assumptions to say (an assumed z unit); a resume compares only input and config
+    record = {"version": _PART_VERSION, "input": finger, "config": config.to_record(), "notes": notes}
     state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
     if state == "done":
         return _result_from_record(out_dir)

@@ -5,9 +5,12 @@ grows with y (lunarhda's grid convention), node coordinates are pixel centres, n
 becomes NaN and the band's scale/offset are applied. Horizontal units come from the CRS
 (feet are converted to metres exactly and kept for the outputs), vertical units from the
 band's unit metadata, else the vertical CRS, else the horizontal unit (the assumption is
-recorded). A raster without any georeference is refused unless the caller gives its
-cell size: an ungeoreferenced single-band integer image is almost always a depth image,
-and taking its pixels for metres would be a silent wrong answer.
+recorded in ``source["z_unit_source"]`` and said in one line, ``source["notes"]``, which the
+command line prints as ``lunarhda: note:``). A declared ``--z-unit`` that the band's unit or
+a vertical CRS contradicts is refused, naming both. A raster without any georeference is
+refused unless the caller gives its cell size: an ungeoreferenced single-band integer
+image is almost always a depth image, and taking its pixels for metres would be a silent
+wrong answer.
 """
 from __future__ import annotations
 
@@ -23,7 +26,7 @@ from .points import read_npy_array
 from .writers import atomic_output
 
 __all__ = ["read_dem_file", "write_geotiff", "Z_UNITS", "z_unit_factor", "resolve_z_unit",
-           "heights_m"]
+           "heights_m", "assumed_z_unit_note", "check_declared_z_unit"]
 
 #: band unit strings we understand, metres per unit
 Z_UNITS = {"m": 1.0, "metre": 1.0, "meter": 1.0, "metres": 1.0, "meters": 1.0,
@@ -53,8 +56,10 @@ def resolve_z_unit(path: str, info, band_unit: str, declared: str | None, source
 
 def _z_unit_choice(path, info, band_unit, declared, source) -> float:
     if declared is not None:
+        factor = z_unit_factor(declared, path)
+        check_declared_z_unit(path, declared, factor, band_unit, info)
         source["z_unit_source"] = f"declared ({declared})"
-        return z_unit_factor(declared, path)
+        return factor
     if band_unit.strip():
         source["z_unit_source"] = f"band metadata ({band_unit})"
         return z_unit_factor(band_unit, path)
@@ -63,13 +68,50 @@ def _z_unit_choice(path, info, band_unit, declared, source) -> float:
         return info.z_unit_m
     if info is None:
         source["z_unit_source"] = "no CRS: metres assumed"
+        source.setdefault("notes", []).append(assumed_z_unit_note(path, None))
         return 1.0
     source["z_unit_source"] = "assumed to be the horizontal unit (no band unit, no vertical CRS)"
     if info.unit_m != 1.0:
         source.setdefault("warnings", []).append(
             f"{path}: elevations are taken to be in {info.unit_name} like x and y (no band unit and no "
             "vertical CRS say otherwise); if they are metres, pass --z-unit m")
+    else:
+        source.setdefault("notes", []).append(assumed_z_unit_note(path, info))
     return info.unit_m
+
+
+def assumed_z_unit_note(path: str, info) -> str:
+    """The one line saying that the heights' unit was assumed, not declared (issue 26).
+
+    Parameters
+    ----------
+    path : str
+    info : CrsInfo or None
+        The horizontal CRS whose unit the heights are taken to share; None: no CRS, metres.
+    """
+    if info is None:
+        return (f"{path} declares no unit for its heights (no CRS, no unit metadata): they are taken as "
+                "metres; if they are not, declare it with --z-unit (ft, us-ft, ...)")
+    return (f"{path} declares no unit for its heights (no unit metadata, no vertical CRS): they are taken to be "
+            f"in the unit of x and y, {info.unit_name} ({info.name}); if they are not, declare it with --z-unit "
+            "(m, ft, us-ft, ...)")
+
+
+def check_declared_z_unit(path: str, declared: str, factor: float, band_unit: str, info):
+    """Refuse a declared elevation unit (``--z-unit``) that the file contradicts.
+
+    A band whose unit metadata names a known unit, or a vertical CRS, already says what the
+    heights are; a different ``--z-unit`` is refused naming both, as a conflicting
+    ``--crs`` is (never silently overridden). A band unit lunarhda does not know is not a
+    conflict: declaring the unit is then how to read the file.
+    """
+    key = band_unit.strip().lower()
+    if key in Z_UNITS and not np.isclose(Z_UNITS[key], factor, rtol=1e-9):
+        raise InputError(f"{path}: --z-unit {declared} conflicts with the band's unit {band_unit.strip()!r} "
+                         f"({Z_UNITS[key]:.6g} m): drop --z-unit, or correct the file's unit metadata")
+    if info is not None and info.z_unit_m is not None and not np.isclose(info.z_unit_m, factor, rtol=1e-9):
+        raise InputError(f"{path}: --z-unit {declared} ({factor:.6g} m) conflicts with the vertical CRS's unit "
+                         f"({info.z_unit_m:.6g} m): drop --z-unit, or correct the file's CRS")
 
 
 def heights_m(values: np.ndarray, valid: np.ndarray | None, scale: float, offset: float,

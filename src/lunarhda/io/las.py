@@ -149,13 +149,16 @@ def read_las(path: str, *, crs=None, max_points: int | None = None):
     return pts, crs_info(parsed, path), info
 
 
-def vertical_unit(crs: CrsInfo | None, declared: str | None = None) -> tuple[float, str]:
+def vertical_unit(crs: CrsInfo | None, declared: str | None = None, path: str = "") -> tuple[float, str]:
     """Metres per z unit and where that came from (declared, a vertical CRS, else the
-    horizontal unit: the convention of LAS files without a vertical CRS)."""
+    horizontal unit: the convention of LAS files without a vertical CRS). A declared unit
+    that the vertical CRS contradicts is refused (``geotiff.check_declared_z_unit``)."""
     if declared is not None:
-        from .geotiff import z_unit_factor
+        from .geotiff import check_declared_z_unit, z_unit_factor
 
-        return z_unit_factor(declared), f"declared ({declared})"
+        factor = z_unit_factor(declared, path)
+        check_declared_z_unit(path, declared, factor, "", crs)
+        return factor, f"declared ({declared})"
     if crs is None:
         return 1.0, "no CRS: metres assumed"
     if crs.z_unit_m is not None:

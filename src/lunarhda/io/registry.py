@@ -115,15 +115,25 @@ def format_for(path: str, format: str | None = None) -> Format:
 def _terrain_cloud(pts, dropped, path, fmt, info, z_unit=None, extra=None) -> PointCloud:
     from .las import vertical_unit
 
-    z_unit_m, z_src = vertical_unit(info, z_unit)
+    z_unit_m, z_src = vertical_unit(info, z_unit, path)
     src = {"path": path, "format": fmt, "rows_dropped": dropped, "no_return": 0,
            "z_unit_source": z_src, **(extra or {})}
+    _note_assumed_z_unit(src, path, info, z_unit)
     if info is None:
         src["units"] = "metres (no CRS in the input: assumed; declare one with --crs)"
     unit = info.unit_m if info is not None else 1.0
     cloud = PointCloud(pts, "terrain", info, unit, z_unit_m, src)
     check_plausible(cloud.points_m(), path)
     return cloud
+
+
+def _note_assumed_z_unit(src: dict, path: str, info, z_unit):
+    """Say in ``src["notes"]`` that the heights' unit was assumed (no ``z_unit``, no
+    vertical CRS): metres without a CRS, else the horizontal unit (issue 26)."""
+    if z_unit is None and (info is None or info.z_unit_m is None):
+        from .geotiff import assumed_z_unit_note
+
+        src.setdefault("notes", []).append(assumed_z_unit_note(path, info))
 
 
 def _declared(opts, path):
