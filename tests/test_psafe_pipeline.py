@@ -241,12 +241,13 @@ def test_region_map_site_probability_hook():
 
 
 def test_cli_lander_that_fits_nowhere(tmp_path, field, capsys):
-    # pads a kilometre out on a map tens of metres wide: no site has its pads on the map.
+    # pads 100 m out on a map tens of metres wide: no site has its pads on the map (pads a
+    # kilometre out under a 0.3 m belly are refused as a unit slip, issue 26).
     # The thesis strategy still answers (its rule does not involve the pads), P(safe) is 0
     # and the run says why; the summary is printed without orientation or tilt (there are
     # none) instead of failing after the outputs were written.
     np.save(tmp_path / "dem.npy", field.z_m)
-    (tmp_path / "far.json").write_text('{"preset": "thesis", "pad_radius_m": 1000.0}')
+    (tmp_path / "far.json").write_text('{"preset": "thesis", "pad_radius_m": 100.0}')
     out = tmp_path / "o"
     args = ["designate", str(tmp_path / "dem.npy"), "--cell-size", "0.25", "--out", str(out), "--no-figures",
             "--lander", str(tmp_path / "far.json"), "--min-psafe", "none"]

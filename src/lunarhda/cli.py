@@ -103,6 +103,32 @@ def _floats(names: str):
     return parse
 
 
+def _sigma(what: str):
+    """argparse type of a declared noise sigma (``--height-sigma``, ``--range-sigma``): in
+    [MIN_HEIGHT_SIGMA_M, MAX_HEIGHT_SIGMA_M] m. 0 is refused: a real sensor has noise, and a
+    sigma of 0 gives a 0 m rock threshold and P(safe) = 1 (issue 26)."""
+    def parse(text):
+        from .units import MAX_HEIGHT_SIGMA_M, MIN_HEIGHT_SIGMA_M
+
+        v = _num(float)(text)
+        if not MIN_HEIGHT_SIGMA_M <= v <= MAX_HEIGHT_SIGMA_M:
+            raise argparse.ArgumentTypeError(
+                f"a {what} must be in [{MIN_HEIGHT_SIGMA_M:g}, {MAX_HEIGHT_SIGMA_M:g}] m (a real sensor has noise: "
+                f"0 would make every site certain), got {text!r}")
+        return v
+    return parse
+
+
+def _check_tolerances(footprint_m: float, roughness_m: float):
+    """``--roughness-tol`` against ``--footprint`` (``lunarhda.units``): a usage error."""
+    from .units import check_tolerance_scale
+
+    try:
+        check_tolerance_scale(footprint_m, roughness_m)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _safe_zone(text):
     v = _floats("x0,y0,x1,y1")(text)
     if not (v[2] > v[0] and v[3] > v[1]):
@@ -224,17 +250,23 @@ def _err_line(text: str):
 _WARNINGS: list[str] = []
 
 
-def _warn(text: str):
+def _warn(text: str, kind: str = "warning"):
     """A warning: kept until the command succeeds (an error is exactly one line), then
     printed once (the same warning repeated by a library counts once)."""
-    text = " ".join(str(text).split())
+    text = f"{kind}: " + " ".join(str(text).split())
     if text not in _WARNINGS:
         _WARNINGS.append(text)
 
 
+def _note(text: str):
+    """A note (``lunarhda: note: ...``): an assumption the run made that the input did not
+    declare, such as the unit of its heights; kept and printed like a warning."""
+    _warn(text, "note")
+
+
 def _flush_warnings():
     for text in _WARNINGS:
-        _err_line(f"warning: {_clip(text)}")
+        _err_line(_clip(text))
     _WARNINGS.clear()
 
 
@@ -378,7 +410,7 @@ def _add_psafe_options(p, d):
                    help="height sigma behind P(safe): the sensor's model, else a declared --height-sigma, "
                         "else estimated from the data (auto); always estimated (empirical); none: no "
                         "P(safe) (default %(default)s)")
-    p.add_argument("--height-sigma", type=_num(float, 0, lo_open=False, hi=1e3), default=d.hda.height_sigma_m,
+    p.add_argument("--height-sigma", type=_sigma("height sigma"), default=d.hda.height_sigma_m,
                    metavar="M", help="declared height sigma of every DEM node or return, m (with --noise auto)")
 
 
@@ -389,6 +421,7 @@ def _hda_config(a, gsd=None):
     from .pipeline import HdaConfig
     from .planes import FastOptions, PlaneFitConfig
 
+    _check_tolerances(a.footprint, a.roughness_tol)
     return HdaConfig(margin=parse_margin(a.margin),
                      planes=PlaneFitConfig(footprint=Footprint(a.footprint, a.footprint_shape), scale=a.scale,
                                            method=a.method, refine_steps=a.refine_steps,
@@ -718,6 +751,8 @@ def cmd_designate(a) -> int:
     def work():
         reporter(f"reading {a.input}")
         data = read(a.input, format=fmt_name, **opts)
+        for n in (data.source or {}).get("notes", ()):
+            _note(n)
         if isinstance(data, Dem):
             return run_hda(data, cfg, rng=a.seed, progress=reporter), None
         if data.source.get("rows_dropped") and data.n >= MIN_POINTS:
@@ -909,7 +944,7 @@ def _add_map_parser(sub):
     m.add_argument("--lander", default=None, metavar="PRESET|FILE",
                    help="also score each ranked site's lander P(safe) (sites.csv p_safe): a preset or "
                         ".json/.yaml file")
-    m.add_argument("--height-sigma", type=_num(float, 0, lo_open=False, hi=1e3), default=None, metavar="M",
+    m.add_argument("--height-sigma", type=_sigma("height sigma"), default=None, metavar="M",
                    help="with --lander: height sigma of the DTM's nodes, m (default: estimated per site "
                         "from the DTM, which errs large)")
     _add_common(m)
@@ -924,6 +959,7 @@ def cmd_map(a) -> int:
 
     if not a.out.strip():
         raise UsageError(f"--out must name a directory, got {a.out!r}")
+    _check_tolerances(a.footprint, a.roughness_tol)
     D = RegionMapConfig()
     hda = replace(D.hda, planes=replace(D.hda.planes, footprint=replace(D.hda.footprint,
                                                                         size_m=a.footprint),
@@ -957,6 +993,8 @@ def cmd_map(a) -> int:
         else:
             _err_line("interrupted")
         return EXIT_INTERRUPTED
+    for n in res.record.get("notes", ()):
+        _note(n)
     rows, cols = res.shape
     lines = [f"lunarhda map: {rows} x {cols} cells at {res.cell_size_m:g} m in "
              f"{time.perf_counter() - t0:.1f} s ({res.tiles_computed} tiles computed, "
@@ -1248,7 +1286,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the sensor was, in the points' frame and units: each return's height error "
                         "then follows its incidence (with --range-sigma, or the range sigma estimated from "
                         "the cloud); a negative first value needs the = form, --sensor-position=-183,50,505")
-    g.add_argument("--range-sigma", type=_num(float, 0, lo_open=False, hi=1e3, hi_open=False), default=None,
+    g.add_argument("--range-sigma", type=_sigma("range sigma"), default=None,
                    metavar="M", help="range error of the sensor, 1 sigma, m (with --sensor-position)")
     _add_hda_options(g, dflt)
     _add_psafe_options(g, dflt)

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ._validate import as_points, as_rng, in_range, non_negative, one_of, positive, positive_int
+from ._validate import as_points, as_rng, in_range, one_of, positive, positive_int
 from .designation import PSAFE_MARGIN, Designation, designate
 from .detection import DetectionLimits, SamplingGeometry, detection_limits
 from .footprint import Footprint
@@ -47,6 +47,8 @@ from .safety import SiteSafety, assess_sites
 from .sampling import NOISE_MODELS, EmpiricalNoise, Sampling, SamplingModel, vertical_noise
 from .terrain import Dem
 from .unresolved import RockModel
+from .units import (check_cloud_scale, check_footprint_scale, check_height_sigma, check_relief_scale,
+                    check_tolerance_scale, footprint_unit_hint)
 
 __all__ = ["HdaConfig", "HdaResult", "run_hda", "run_hda_points", "simulate_single_shot",
            "dem_as_points", "MIN_POINTS", "MAX_CELLS", "BYTES_PER_CELL", "check_grid", "check_span",
@@ -160,9 +162,7 @@ class HdaConfig:
             raise TypeError(f"sampling must be a SamplingModel, got {type(self.sampling).__name__}")
         one_of("noise", self.noise, NOISE_CHOICES)
         if self.height_sigma_m is not None:
-            non_negative("height_sigma_m", self.height_sigma_m)
-            if not np.isfinite(self.height_sigma_m):
-                raise ValueError(f"height_sigma_m must be finite, got {self.height_sigma_m!r}")
+            check_height_sigma(self.height_sigma_m)
         if isinstance(self.min_psafe, str):
             one_of("min_psafe", self.min_psafe, ("auto",))
         elif self.min_psafe is not None:
@@ -186,6 +186,7 @@ class HdaConfig:
             raise TypeError(f"thresholds must be HazardThresholds, got {type(self.thresholds).__name__}")
         if not isinstance(self.margin, MarginPolicy):
             raise TypeError(f"margin must be a MarginPolicy, got {type(self.margin).__name__}")
+        check_tolerance_scale(self.footprint.size_m, self.thresholds.roughness_m)
 
     @property
     def footprint(self) -> Footprint:
@@ -604,13 +605,14 @@ def check_grid(shape: tuple[int, int], cell_size_m: float, config: "HdaConfig") 
                             "(--max-cells): use a coarser --gsd or crop the input")
     fp = config.footprint
     across = fp.size_m / cell_size_m  # arithmetic only: nothing of the window's size is allocated
+    hint = footprint_unit_hint(fp.size_m, (cols * cell_size_m, rows * cell_size_m))
     if not np.isfinite(across) or across > min(rows, cols):
         raise ValueError(f"footprint_m {fp.size_m:g} m spans {_count(across)} cells at {cell_size_m:g} m, "
-                         f"larger than the {rows} x {cols} map")
+                         f"larger than the {rows} x {cols} map{hint}")
     hw = fp.half_width(cell_size_m)
     if 2 * hw + 1 > min(rows, cols):
         raise ValueError(f"footprint_m {fp.size_m:g} m spans {2 * hw + 1} cells at "
-                         f"{cell_size_m:g} m, larger than the {rows} x {cols} map")
+                         f"{cell_size_m:g} m, larger than the {rows} x {cols} map{hint}")
 
 
 def check_span(span_m, cell_size_m: float, config: "HdaConfig") -> None:
@@ -740,8 +742,9 @@ def _sigma_for_dem(dem: Dem, config: HdaConfig, height_sigma_m) -> tuple:
             sig = np.full(dem.shape, float(sig))
         if sig.shape != dem.shape:
             raise ValueError(f"height_sigma_m must be a scalar or have the DEM's shape {dem.shape}, got {sig.shape}")
-        if (sig[known] < 0).any() or np.isnan(sig[known]).any():
-            raise ValueError("height_sigma_m must be >= 0 (or inf for unknown) on every known node")
+        if not (sig[known] > 0).all() or np.isnan(sig[known]).any():
+            raise ValueError("height_sigma_m must be > 0 (or inf for unknown) on every known node: a real "
+                             "sensor has noise, and a sigma of 0 makes every site certain")
         desc = (f"declared: {float(sig.flat[0]):g} m per node" if (sig == sig.flat[0]).all()
                 else f"declared per node (median {float(np.median(sig[known])) if known.any() else math.nan:g} m)")
         return np.where(known, sig, np.inf), None, desc, ()
@@ -866,6 +869,7 @@ def run_hda(data, config: HdaConfig = HdaConfig(), rng=None, *, cell_size_m: flo
         raise ValueError("noise= (a measurement model of points) applies to point input, not to a DEM; "
                          "give its height_sigma_m instead")
     dem = _as_dem(data, cell_size_m)
+    _check_dem_scale(dem, config)
     if config.gsd_m is not None and not np.isclose(config.gsd_m, dem.cell_size_m):
         if height_sigma_m is not None and np.ndim(height_sigma_m) > 0:
             raise ValueError("a per-node height_sigma_m array cannot follow a DEM onto another grid (gsd_m); "
@@ -960,6 +964,8 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
         if not (span > 0).all():
             raise ValueError(f"points span no area in x, y (extent {span[0]:g} x {span[1]:g} m): a line or "
                              "a single point has no slope to measure")
+        _check_points_scale(pts, gsd, span, config, crs is None,
+                            extra.get("source", {}).get("path", "the points"))
         check_span(span, gsd, config)
         origin_m, shape = grid_for_points(pts, gsd)
     check_grid(shape, gsd, config)
@@ -972,6 +978,27 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
     geom = _points_geometry(rg, pts)
     return _run_dem(rg.dem, config, rng, rg, {"regrid": 1e3 * (t1 - t0)}, progress, geometry=geom,
                     sigma=sigma, **extra)
+
+
+def _check_points_scale(pts, gsd, span, config: HdaConfig, units_assumed: bool, what: str):
+    """``lunarhda.units``: a cloud's spacing (where no CRS declares its units), footprint and
+    relief checked against each other before the regrid."""
+    if units_assumed:
+        check_cloud_scale(pts, gsd if config.gsd_m is None else estimate_gsd(pts), what)
+    check_footprint_scale(config.footprint.size_m, gsd, gsd_given=config.gsd_m is not None, what=what)
+    check_relief_scale(pts[:, 2], span, what)
+
+
+def _check_dem_scale(dem: Dem, config: HdaConfig):
+    """``lunarhda.units`` for a DEM: footprint against its cells and extent, relief against
+    its extent."""
+    what = (dem.source or {}).get("path", "the DEM")
+    rows, cols = dem.shape
+    span = (cols * dem.cell_size_m, rows * dem.cell_size_m)
+    check_footprint_scale(config.footprint.size_m, dem.cell_size_m,
+                          gsd_given=config.gsd_m is not None and not np.isclose(config.gsd_m, dem.cell_size_m),
+                          what=what)
+    check_relief_scale(dem.z_m[np.isfinite(dem.z_m)], span, what)
 
 
 def _points_geometry(rg: Regridded, pts: np.ndarray) -> SamplingGeometry:

@@ -862,7 +862,9 @@ class LanderSiteProbability:
     def __post_init__(self):
         object.__setattr__(self, "lander", get_lander(self.lander))
         if self.height_sigma_m is not None:
-            in_range("height_sigma_m", self.height_sigma_m, 0.0, 1e3)
+            from .units import check_height_sigma
+
+            check_height_sigma(self.height_sigma_m)
         in_range("margin_m", self.margin_m, 0.0, 1e6)
 
     @property
