@@ -85,17 +85,18 @@ def test_bag_round_trip_and_errors(tmp_path, capsys):
         read_bag_points(bag, "/lidar")
     # the camera looks straight down at a floor 1.2 m away: designate from the bag. A lab
     # floor holds no rocks but those the map shows: declared (the estimate, from no detection
-    # at all, leaves P(safe) at its prior for a 20 cm lander that a 1 cm pebble tilts)
+    # at all, leaves P(safe) at its prior for a 20 cm lander that a 1 cm pebble tilts); the
+    # chapter-4 tolerance: the 0.3 m default exceeds a 0.2 m lander and is refused (issue 26)
     out = tmp_path / "o"
     assert main(["designate", str(bag), "--topic", "/tof/points", "--out", str(out), "--footprint", "0.2",
-                 "--gsd", "0.02", "--no-figures", "--rock-abundance", "0"]) == 0
+                 "--roughness-tol", "0.02", "--gsd", "0.02", "--no-figures", "--rock-abundance", "0"]) == 0
     rec = json.loads((out / "result.json").read_text())
     assert rec["status"] == "ok" and rec["input"]["format"] == "bag" and rec["input"]["topic"] == "/tof/points"
     assert rec["input"]["index"] == 0 and rec["level"]["mode"] == "auto"
     # negative indices count from the end, on purpose: -1 is the last message (index 2)
     assert read_bag_points(bag, "/tof/points", -1)[1]["index"] == 2
     assert main(["designate", str(bag), "--index", "-1", "--out", str(tmp_path / "last"), "--footprint", "0.2",
-                 "--gsd", "0.02", "--no-figures", "--rock-abundance", "0"]) == 0
+                 "--roughness-tol", "0.02", "--gsd", "0.02", "--no-figures", "--rock-abundance", "0"]) == 0
     assert json.loads((tmp_path / "last" / "result.json").read_text())["input"]["index"] == 2
     with pytest.raises(InputError, match=r"index -4 out of range: topic /tof/points has 3 messages"):
         read_bag_points(bag, "/tof/points", -4)

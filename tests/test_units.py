@@ -135,8 +135,9 @@ def test_footprint_a_fraction_of_the_given_gsd_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("argv,fragment", [
-    (["--roughness-tol", "30"], "exceeds the 5 m footprint"),
-    (["--roughness-tol", "6", "--footprint", "5"], "it reads like centimetres"),
+    (["--roughness-tol", "30"], "exceeds the 5 m footprint: a rock taller than the lander is wide is no tolerance; "
+                                "it reads like centimetres"),
+    (["--roughness-tol", "0.3", "--footprint", "0.2"], "give a tolerance for this lander"),
 ])
 def test_tolerance_against_footprint(samples, tmp_path, argv, fragment):
     check(["designate", samples / "cloud.npy", "--out", tmp_path / "out", "--no-figures", *argv], 2, fragment,

@@ -138,9 +138,11 @@ def check_tolerance_scale(footprint_m: float, roughness_m: float):
     another unit. (A footprint far larger than its tolerance is left to the checks of the
     footprint against the input's cells and extent.)"""
     if roughness_m > footprint_m:
+        ratio = roughness_m / (0.06 * footprint_m)       # the thesis: 0.3 m on a 5 m footprint
+        why = (f"it reads like {likely_unit(ratio)}: give --roughness-tol in metres" if ratio >= 50 else
+               "give a tolerance for this lander (the thesis: 0.3 m for 5 m; chapter 4: 0.02 m for 0.2 m)")
         raise ValueError(f"the roughness tolerance {roughness_m:g} m exceeds the {footprint_m:g} m footprint: a rock "
-                         f"taller than the lander is wide is no tolerance; it reads like "
-                         f"{likely_unit(roughness_m / (0.06 * footprint_m))}: give --roughness-tol in metres")
+                         f"taller than the lander is wide is no tolerance; {why}")
 
 
 #: smallest declared height sigma (m): 0.1 mm, below the range noise of any lidar or depth
