@@ -36,8 +36,9 @@ def test_a_lander_wider_than_the_map_is_refused_before_any_work(command, tmp_pat
     # exactly on the line y = 2x (its bounding box has an area), and 3 mm off it
     (lambda t, r: np.column_stack([t, 2 * t]), "a strip 1."),
     (lambda t, r: np.column_stack([t, 2 * t + r.normal(0, 1e-3, t.size)]), "a strip 0.00"),
-    # a 0.3 m strip along x
-    (lambda t, r: np.column_stack([t, r.uniform(0, 0.3, t.size)]), "a strip 0.3"),
+    # a 0.3 m strip at 30 deg from x (its bounding box holds the footprint)
+    (lambda t, r: (np.column_stack([t, r.uniform(0, 0.3, t.size)])
+                   @ np.array([[np.cos(0.52), np.sin(0.52)], [-np.sin(0.52), np.cos(0.52)]])), "a strip 0.3"),
 ], ids=["diagonal-line", "noisy-line", "narrow-strip"])
 def test_points_along_a_strip_are_refused(xy, fragment, tmp_path):
     rng = np.random.default_rng(0)
@@ -46,6 +47,13 @@ def test_points_along_a_strip_are_refused(xy, fragment, tmp_path):
     line = check(["designate", p, "--out", tmp_path / "out", "--no-figures"], 1, fragment, work=tmp_path,
                  inputs=[p], seconds=10.0)
     assert "narrower than the 5 m footprint" in line
+
+
+def test_a_strip_along_an_axis_is_a_map_too_small(tmp_path):
+    t = np.linspace(0, 30, 500)
+    p = _file(tmp_path, "s.npy", np.column_stack([t, np.random.default_rng(0).uniform(0, 0.3, t.size), 0 * t]))
+    check(["designate", p, "--out", tmp_path / "out", "--no-figures"], 1, "footprint_m 5 m spans", work=tmp_path,
+          inputs=[p], seconds=10.0)
 
 
 @pytest.mark.parametrize("command", ["designate", "map", "scan"])

@@ -996,7 +996,8 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
         _check_points_scale(pts, gsd, span, config, crs is None,
                             extra.get("source", {}).get("path", "the points"))
         check_span(span, gsd, config)
-        _check_strip(pts, config)
+        if min(span) >= config.footprint.size_m:   # else check_grid says the map is too small
+            _check_strip(pts, config)
         origin_m, shape = grid_for_points(pts, gsd)
     check_grid(shape, gsd, config)
     _note(progress, f"regridding {pts.shape[0]:,} points onto {shape[0]} x {shape[1]} cells at {gsd:g} m",
