@@ -3,14 +3,16 @@
 Every problem with an input raises ``InputError`` (a ``ValueError``) whose message is
 one line naming the file and what is wrong. ``ResourceError`` (also a ``ValueError``)
 says that a request would need more memory or time than the configured limit, with the
-numbers, before anything large is allocated.
+numbers, before anything large is allocated. ``DiskFullError`` (a ``ResourceError``) says
+that an output could not be written for want of disk space, naming the file and the
+space left. ``file_sha256`` identifies an input by its content (for ``--resume``).
 """
 from __future__ import annotations
 
 import os
 
-__all__ = ["InputError", "ResourceError", "MissingExtraError", "check_file", "check_declared",
-           "check_points", "require"]
+__all__ = ["InputError", "ResourceError", "DiskFullError", "MissingExtraError", "check_file",
+           "check_declared", "check_points", "require", "file_sha256"]
 
 
 class InputError(ValueError):
@@ -19,6 +21,11 @@ class InputError(ValueError):
 
 class ResourceError(ValueError):
     """A request refused up front because it exceeds a size limit (message gives the numbers)."""
+
+
+class DiskFullError(ResourceError):
+    """An output that could not be written because its disk (or quota) is full; the
+    message names the file and the free space, and nothing final-looking was left."""
 
 
 class MissingExtraError(ImportError):
@@ -71,3 +78,19 @@ def check_points(path: str, n: int, max_points: int | None):
     """Refuse a file that declares (or holds) more than ``max_points`` points."""
     if max_points is not None and n > max_points:
         raise ResourceError(f"{path}: {n:,} points exceed the limit of {max_points:,} (--max-points)")
+
+
+def file_sha256(path) -> str:
+    """SHA-256 of a file's whole content, streamed in 1 MiB blocks (hex digest).
+
+    The whole file, not a sample of it: a sample misses a change in place between its
+    blocks, and ``--resume`` must never mix results of two different inputs. Hashing
+    runs at disk speed (about 1 s per GB), small beside any computation on that file.
+    """
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(os.fspath(path), "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

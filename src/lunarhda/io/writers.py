@@ -8,6 +8,12 @@
   It refuses an ``out`` that overlaps an input, or that holds anything but an earlier
   lunarhda result, and it locks ``out`` against a concurrent run. On every failure path
   the stage and the lock file are removed.
+* ``OutLock(out)``: that lock on its own, for the commands that keep resumable state in
+  ``out`` itself (``map``, ``montecarlo``): one ``flock`` on a file beside ``out``.
+* ``check_writable(path)``: refuse an output nobody can write, before the work.
+* a full disk (``ENOSPC``, ``EDQUOT``, or GDAL's "Write failed" with no space left) is
+  ``DiskFullError``: one line naming the file and the free space; the temporary file is
+  removed, so nothing final-looking is left.
 * ``flush_behind(path)``: while a big file is being written, hand its pages to the disk
   as they are written and drop them from the page cache once they are clean.
 """
@@ -26,10 +32,10 @@ import time
 
 import numpy as np
 
-from .errors import InputError
+from .errors import DiskFullError, InputError
 
 __all__ = ["atomic_output", "flush_behind", "write_text", "write_json", "write_npy", "OutputDir",
-           "json_default", "nan_to_none"]
+           "OutLock", "check_writable", "disk_full", "json_default", "nan_to_none"]
 
 
 def _umask() -> int:
@@ -45,7 +51,9 @@ def atomic_output(path):
     The temporary file sits beside ``path`` (same filesystem, so the final
     ``os.replace`` is atomic), gets the permissions the umask gives a new file, and is
     removed on any exception (KeyboardInterrupt included); ``path`` is then untouched.
-    This is the one writer of the project: every output file goes through it.
+    This is the one writer of the project: every output file goes through it. A full
+    disk (``disk_full``) raises ``DiskFullError`` naming ``path`` and the free space,
+    whatever library was writing.
 
     Yields
     ------
@@ -54,16 +62,121 @@ def atomic_output(path):
     """
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path)) or "."
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix="-" + os.path.basename(path), dir=d)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix="-" + os.path.basename(path), dir=d)
+    except OSError as exc:
+        raise (disk_full(exc, path) or exc) from None
     os.close(fd)
     try:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; honour the umask
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
+        full = disk_full(exc, path)      # before the unlink gives the space back
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if full is not None:
+            raise full from None
         raise
+
+
+#: free space (bytes) under which a write error that names no cause (GDAL's "Write
+#: failed") is taken for a full disk
+DISK_FULL_BYTES = 1 << 20
+_DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _size(n: int) -> str:
+    for unit, k in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= k:
+            return f"{n / k:.1f} {unit}"
+    return f"{n} bytes"
+
+
+def disk_full(exc: BaseException, path) -> DiskFullError | None:
+    """``DiskFullError`` for ``exc`` raised while writing ``path`` if the disk is full, else None.
+
+    Full: ``exc`` or an exception it was raised from (``__cause__``, ``__context__``) is
+    an ``OSError`` with ``ENOSPC`` or ``EDQUOT`` or says "No space left on device", or it
+    is a write error of a library that keeps the cause to itself (GDAL's "Write failed.
+    See previous exception", any rasterio error) while fewer than ``DISK_FULL_BYTES``
+    are free where ``path`` lies. Call it before removing what the failed write left,
+    which gives the space back.
+
+    Parameters
+    ----------
+    exc : BaseException
+        What the write raised (Ctrl-C and SIGTERM are never a full disk).
+    path : str
+        The file being written (or the directory written in).
+
+    Returns
+    -------
+    DiskFullError or None
+        One line: the path, the free space and the fix.
+    """
+    if isinstance(exc, DiskFullError):
+        return exc
+    if not isinstance(exc, Exception):
+        return None
+    d = os.path.dirname(os.path.abspath(os.fspath(path)))
+    while d and not os.path.isdir(d):
+        d = os.path.dirname(d)
+    try:
+        free = shutil.disk_usage(d or ".").free
+    except OSError:
+        free = None
+    chain, e = [], exc
+    while e is not None and e not in chain and len(chain) < 16:
+        chain.append(e)
+        e = e.__cause__ or e.__context__
+    texts = [str(e).lower() for e in chain]
+    said = any(isinstance(e, OSError) and e.errno in _DISK_FULL_ERRNOS for e in chain) \
+        or any("no space left on device" in t or "disk quota exceeded" in t for t in texts)
+    gdal = any(type(e).__module__.startswith("rasterio") for e in chain) or any("write failed" in t for t in texts)
+    if not (said or (gdal and free is not None and free < DISK_FULL_BYTES)):
+        return None
+    left = "unknown" if free is None else _size(free)
+    return DiskFullError(f"no space left on the disk while writing {os.fspath(path)} ({left} free there): "
+                         "free some space or choose another --out")
+
+
+def check_writable(path, option: str = "--out"):
+    """Refuse an output ``path`` that cannot be written, before any work.
+
+    ``path`` is the file or directory to be created or written in: the nearest folder
+    that exists (``path`` itself when it is an existing directory) must be writable by
+    ``os.access``: a read-only filesystem or a folder without write permission is
+    refused (root passes permission bits, as its writes would).
+
+    Parameters
+    ----------
+    path : str
+        The output file or directory.
+    option : str
+        The option that named it, for the message.
+
+    Raises
+    ------
+    InputError
+        Naming ``option``, ``path``, the folder that cannot be written and why.
+    """
+    given = os.fspath(path)
+    d = os.path.abspath(given)
+    while not os.path.lexists(d):
+        d = os.path.dirname(d)
+    if not os.path.isdir(d):
+        return                           # a file in the way: the caller says so
+    if not os.access(d, os.W_OK | os.X_OK, effective_ids=os.access in os.supports_effective_ids):
+        why = "the filesystem is read-only" if _read_only(d) else "no write permission"
+        raise InputError(f"{option} {given}: cannot write in {d} ({why}); choose a writable directory")
+
+
+def _read_only(d: str) -> bool:
+    try:
+        return bool(os.statvfs(d).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        return False
 
 
 @contextlib.contextmanager
@@ -172,6 +285,88 @@ def _overlaps(a: str, b: str) -> bool:
     return a == b or a.startswith(b.rstrip(os.sep) + os.sep) or b.startswith(a.rstrip(os.sep) + os.sep)
 
 
+_HELD: dict = {}    # id -> OutLock held by this process
+
+
+class OutLock:
+    """Exclusive lock of one output directory against a concurrent lunarhda run.
+
+    ``flock`` on ``.<name>.lunarhda-lock`` beside ``path`` (the parent is made if
+    missing); a second run on the same ``path`` is refused at once, touching nothing.
+    The lock file is removed on release; the kernel drops the lock of a killed run.
+
+    Parameters
+    ----------
+    path : str
+        The output directory (absolute; it need not exist).
+    given : str
+        ``path`` as the user wrote it, for the messages.
+    option : str
+        The option that named it.
+    """
+
+    def __init__(self, path, given: str | None = None, option: str = "--out"):
+        self.final = os.path.abspath(os.fspath(path))
+        self.given = os.fspath(path) if given is None else given
+        self.option = option
+        self.parent = os.path.dirname(self.final)
+        self.path = os.path.join(self.parent, f".{os.path.basename(self.final)}.lunarhda-lock")
+        self._fd = None
+
+    def acquire(self):
+        """Take the lock or raise ``InputError`` (held by another run, or not writable)."""
+        try:
+            os.makedirs(self.parent, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"cannot create the directory {self.parent} for {self.option}: "
+                             f"{exc.strerror}") from None
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+            except OSError as exc:
+                raise InputError(f"cannot write in {self.parent} ({self.option}): {exc.strerror}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise InputError(f"another lunarhda run is writing {self.option} {self.given} (locked by "
+                                 f"{self.path}); wait for it or choose another directory") from None
+            # the holder before us may have removed the file after we opened it: retry
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                self._fd = fd
+                _HELD[id(self)] = self
+                return self
+            os.close(fd)
+
+    def release(self):
+        """Remove the lock file and drop the lock (idempotent)."""
+        _HELD.pop(id(self), None)
+        if self._fd is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.path)
+            os.close(self._fd)
+            self._fd = None
+
+    @staticmethod
+    def release_all():
+        """Release every lock this process holds: for a process about to ``os._exit`` on
+        Ctrl-C or SIGTERM, whose abandoned worker thread would have released its own."""
+        for lock in list(_HELD.values()):
+            with contextlib.suppress(OSError):
+                lock.release()
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
 class OutputDir:
     """Stage a command's outputs, then swap them into ``path`` as one result set.
 
@@ -201,6 +396,7 @@ class OutputDir:
             ancestor = os.path.dirname(ancestor)
         if ancestor != final and not os.path.isdir(ancestor):
             raise InputError(f"--out {given}: {ancestor} is a file, not a directory")
+        check_writable(os.path.dirname(final) if ancestor == final else final)
         if os.path.islink(final):
             target = os.path.realpath(final)
             if not os.path.exists(target):
@@ -236,46 +432,11 @@ class OutputDir:
         self.parent = os.path.dirname(final)
         self.command = command
         self.path = None
-        self._lock_fd = None
-        self._lock_path = os.path.join(self.parent, f".{os.path.basename(final)}.lunarhda-lock")
+        self._lock_obj = OutLock(final, given)
         self._stage_prefix = f".{os.path.basename(final)}.lunarhda-stage-"
 
-    # -- lock
-    def _lock(self):
-        try:
-            os.makedirs(self.parent, exist_ok=True)
-        except OSError as exc:
-            raise InputError(f"cannot create the directory {self.parent} for --out: {exc.strerror}") from None
-        while True:
-            try:
-                fd = os.open(self._lock_path, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
-            except OSError as exc:
-                raise InputError(f"cannot write in {self.parent} (--out): {exc.strerror}") from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                raise InputError(f"another lunarhda run is writing --out {self.given} (locked by "
-                                 f"{self._lock_path}); wait for it or choose another directory") from None
-            # the holder before us may have removed the file after we opened it: retry
-            try:
-                same = os.stat(self._lock_path).st_ino == os.fstat(fd).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                self._lock_fd = fd
-                return
-            os.close(fd)
-
-    def _unlock(self):
-        if self._lock_fd is not None:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(self._lock_path)
-            os.close(self._lock_fd)
-            self._lock_fd = None
-
     def __enter__(self):
-        self._lock()
+        self._lock_obj.acquire()
         try:
             for name in os.listdir(self.parent):  # stages of killed runs (we hold the lock)
                 if name.startswith(self._stage_prefix):
@@ -283,7 +444,10 @@ class OutputDir:
             self.path = tempfile.mkdtemp(prefix=self._stage_prefix, dir=self.parent)
             os.chmod(self.path, 0o777 & ~_umask())
         except BaseException as exc:
-            self._unlock()
+            self._lock_obj.release()
+            full = disk_full(exc, os.path.join(self.parent, self._stage_prefix))
+            if full is not None:
+                raise full from None
             if isinstance(exc, OSError):
                 raise InputError(f"cannot write in {self.parent} (--out): {exc.strerror}") from None
             raise
@@ -323,7 +487,7 @@ class OutputDir:
         finally:
             if self.path is not None and os.path.exists(self.path):
                 shutil.rmtree(self.path, ignore_errors=True)
-            self._unlock()
+            self._lock_obj.release()
         return False
 
 
