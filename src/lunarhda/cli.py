@@ -5,7 +5,9 @@ dataclasses. Its contract:
 
 * exit codes: 0 success, 3 no safe site (the answer is "nowhere", which a script must
   be able to tell from success), 1 bad input or runtime error, 2 usage error, 130
-  interrupted (Ctrl-C). A closed stdout (``| head``) does not change the code.
+  interrupted (Ctrl-C), 143 terminated (SIGTERM, handled as Ctrl-C is: one line, no
+  partial output, the finished parts of ``map`` and ``montecarlo`` kept for
+  ``--resume``). A closed stdout (``| head``) does not change the code.
 * every error is one line on stderr, ``lunarhda: error: ...``, naming the problem and
   the offending value; nothing is written (outputs are staged and swapped in whole);
   ``--debug`` (before or after the subcommand) or ``LUNARHDA_DEBUG=1`` (1/true/yes/on;
@@ -34,6 +36,7 @@ from . import __version__
 
 PROG = "lunarhda"
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_NO_SAFE_SITE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_TERMINATED = 143     # 128 + SIGTERM, as a shell reports a process the signal ended
 #: largest pose coordinate (m): beyond it no planetary map holds the sensor
 MAX_POSE_M = 1e7
 
@@ -287,6 +290,31 @@ def _silence_stdout():
         os.close(devnull)
     except (OSError, ValueError, AttributeError):  # a replaced sys.stdout (tests) has no fd
         pass
+
+
+# ------------------------------------------------------------------ SIGTERM
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's ``KeyboardInterrupt`` (a subclass):
+    every cleanup that runs on Ctrl-C runs (temporary files and stages removed, finished
+    parts kept), and the command exits with ``EXIT_TERMINATED``."""
+
+
+def _on_sigterm(signum, frame):
+    import signal
+
+    # once: a second SIGTERM must not break off the cleanup of the first (SIGKILL still can)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated()
+
+
+def _stopped(exc: KeyboardInterrupt, detail: str = "") -> int:
+    """Say that the command was stopped (one line) and return its exit code."""
+    if isinstance(exc, Terminated):
+        _err_line(f"terminated (SIGTERM){detail}")
+        return EXIT_TERMINATED
+    _err_line(f"interrupted{detail}")
+    return EXIT_INTERRUPTED
 
 
 # ------------------------------------------------------------------ options
@@ -589,6 +617,7 @@ def cmd_scan(a) -> int:
 
     from .io import InputError, read_dem, write_npy
     from .io.errors import ResourceError
+    from .io.writers import check_writable
     from .io.registry import format_for
     from .lidar import LidarConfig, scan
 
@@ -603,6 +632,7 @@ def cmd_scan(a) -> int:
         raise ValueError(f"output directory does not exist: {out_dir}")
     if os.path.isdir(a.out):
         raise ValueError(f"--out {a.out} is a directory; give a file name ending in .npy")
+    check_writable(a.out)
     if os.path.exists(a.out) and os.path.exists(a.dem) and os.path.samefile(a.out, a.dem):
         raise ValueError(f"--out {a.out} is the input DEM: outputs may never replace an input")
     if os.path.exists(a.dem) and format_for(a.dem).kind == "points":
@@ -817,13 +847,11 @@ def cmd_montecarlo(a) -> int:
         # in this process the runs' numba kernels hold the main thread: run them in a worker
         # thread so that Ctrl-C is taken at once; Dask's client waits interruptibly itself
         summary = _interruptible(work) if a.workers == 0 else work()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         parts = os.path.join(a.out, "parts")
-        if os.path.isdir(parts) and any(n.endswith(".parquet") for n in os.listdir(parts)):
-            _err_line(f"interrupted; finished runs are kept in {parts}: rerun the same command with --resume")
-        else:
-            _err_line("interrupted")
-        return EXIT_INTERRUPTED
+        kept = os.path.isdir(parts) and any(n.endswith(".parquet") for n in os.listdir(parts))
+        return _stopped(exc, f"; finished runs are kept in {parts}: rerun the same command with --resume"
+                        if kept else "")
     lines = [f"lunarhda montecarlo: {len(specs)} terrain(s) x {a.runs} runs in "
              f"{time.perf_counter() - t0:.1f} s -> {os.path.abspath(a.out)}",
              f"{'terrain':<19}{'strategy':<26}{'safe %':>8}{'RMSE m':>8}{'true safe %':>13}{'lander %':>10}"
@@ -949,14 +977,10 @@ def cmd_map(a) -> int:
         # in this process the kernels hold the main thread: run them in a worker thread so
         # that Ctrl-C is taken at once; Dask's client waits interruptibly itself
         res = _interruptible(work) if a.workers == 0 else work()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         parts = os.path.join(a.out, "parts")
-        if os.path.isdir(parts):
-            _err_line(f"interrupted; finished tiles are kept in {parts}: rerun the same command "
-                      "with --resume")
-        else:
-            _err_line("interrupted")
-        return EXIT_INTERRUPTED
+        return _stopped(exc, f"; finished tiles are kept in {parts}: rerun the same command with --resume"
+                        if os.path.isdir(parts) else "")
     rows, cols = res.shape
     lines = [f"lunarhda map: {rows} x {cols} cells at {res.cell_size_m:g} m in "
              f"{time.perf_counter() - t0:.1f} s ({res.tiles_computed} tiles computed, "
@@ -1159,7 +1183,7 @@ def cmd_descent(a) -> int:
 # ------------------------------------------------------------------ parser
 
 EPILOG = ("exit codes: 0 success, 3 no safe site, 1 bad input or runtime error, 2 usage error, "
-          "130 interrupted")
+          "130 interrupted, 143 terminated")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1334,7 +1358,25 @@ def _one_line(exc: BaseException) -> str:
 
 
 def main(argv=None) -> int:
-    """Run the command line; returns the exit code (see the module docstring)."""
+    """Run the command line; returns the exit code (see the module docstring).
+
+    SIGTERM is taken as Ctrl-C is (``Terminated``) while it runs, in the main thread;
+    the previous handler is put back on return.
+    """
+    import signal
+
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:                   # not the main thread: signals are not ours
+        previous = None
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv) -> int:
     _WARNINGS.clear()
     try:
         from .io.errors import MissingExtraError
@@ -1343,9 +1385,8 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # usage errors (2), --help and --version (0)
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
-    except KeyboardInterrupt:
-        _err_line("interrupted")
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        return _stopped(exc)
     try:
         debug = bool(getattr(args, "debug", False)) or _env_flag("LUNARHDA_DEBUG")
     except ValueError as exc:
@@ -1360,10 +1401,9 @@ def main(argv=None) -> int:
             code = args.func(args)
         _flush_warnings()
         return code
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         _WARNINGS.clear()
-        _err_line("interrupted")
-        return EXIT_INTERRUPTED
+        return _stopped(exc)
     except BrokenPipeError:
         _silence_stdout()
         return EXIT_OK
@@ -1377,6 +1417,10 @@ def main(argv=None) -> int:
         _WARNINGS.clear()
         if debug:
             raise
+        if isinstance(exc, OSError):      # a full disk met outside the writers: say so
+            from .io.writers import disk_full
+
+            exc = disk_full(exc, exc.filename or getattr(args, "out", None) or ".") or exc
         sys.stderr.write(f"{PROG}: error: {_one_line(exc)}\n")
         return EXIT_ERROR
     except MemoryError:
@@ -1399,10 +1443,13 @@ def console_main() -> None:
     """The ``lunarhda`` console script: ``main`` and exit, without waiting for abandoned work."""
     try:
         code = main()
-    except KeyboardInterrupt:  # between the interpreter's start and main's own handlers
-        code = EXIT_INTERRUPTED
-        _err_line("interrupted")
-    if code == EXIT_INTERRUPTED:
+    except KeyboardInterrupt as exc:  # between the interpreter's start and main's own handlers
+        code = _stopped(exc)
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        # the lock of an --out whose work thread is abandoned goes with us (its file too)
+        writers = sys.modules.get(f"{__package__}.io.writers")
+        if writers is not None:
+            writers.OutLock.release_all()
         # a kernel abandoned by Ctrl-C may still run in a daemon thread: do not wait for it
         for stream in (sys.stdout, sys.stderr):
             try:
