@@ -40,6 +40,7 @@ import numpy as np
 
 from ._validate import non_negative, one_of, positive_int
 from .hazards import STRATEGIES, get_strategy
+from .io.errors import file_sha256
 from .lidar import LidarConfig
 from .margins import parse_margin
 from .lidar import scan
@@ -204,7 +205,7 @@ class CampaignConfig:
         for t in self.terrains:
             rec = asdict(t)
             if t.path is not None:
-                rec["sha256"] = _file_sha256(t.path)
+                rec["sha256"] = file_sha256(t.path)
             terrains.append(rec)
         return {"terrains": terrains, "runs": self.runs,
                 "strategies": list(self.strategies), "seed": self.seed,
@@ -228,16 +229,6 @@ class CampaignConfig:
                                angle_sigma_rad=L.angle_sigma_rad if L.angle_sigma_rad > 0 else BeamLidarConfig().angle_sigma_rad,
                                nadir_xy_m=L.nadir_xy_m, off_nadir_rad=L.off_nadir_rad,
                                off_nadir_azimuth_rad=L.off_nadir_azimuth_rad)
-
-
-def _file_sha256(path: str) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def check_scenario(scen: Scenario, config: CampaignConfig):
@@ -478,6 +469,29 @@ def run_campaign(config: CampaignConfig, out_dir: str, *, workers: int | None = 
     if not str(out_dir).strip():
         raise ValueError(f"--out must name a directory, got {out_dir!r}")
     out_dir = os.path.abspath(out_dir)
+    from .io.writers import OutLock, check_writable
+
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ValueError(f"--out must be a directory, got an existing file: {out_dir}")
+    check_writable(out_dir)
+    check_writable(os.path.dirname(out_dir))       # the lock file lies beside --out
+    # one campaign at a time on out_dir (a second one is refused, touching nothing)
+    made, d = [], os.path.dirname(out_dir)
+    while not os.path.lexists(d):
+        made.append(d)
+        d = os.path.dirname(d)
+    lock = OutLock(out_dir).acquire()
+    try:
+        return _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _stop_after)
+    finally:
+        lock.release()
+        for d in made if not os.path.exists(out_dir) else ():   # the lock made them: empty
+            with contextlib.suppress(OSError):
+                os.rmdir(d)
+
+
+def _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _stop_after) -> dict:
+    """``run_campaign`` once it holds ``out_dir``'s lock."""
     scenarios = [build_scenario(spec, config.terrain_seed) for spec in config.terrains]
     for scen in scenarios:
         check_scenario(scen, config)

@@ -66,7 +66,14 @@ stopped and computes no tile twice):
      pass 2. Written as ``sites.geojson`` (footprint polygons in the input CRS),
      ``sites.csv`` and ``quicklook.png``.
 
-   ``regionmap.json`` records everything at the end.
+   ``regionmap.json`` records everything at the end. The final files are written into
+   ``out_dir/parts/staged`` and moved into ``out_dir`` when the whole map is done,
+   ``regionmap.json`` last: a run that stops (a full disk, SIGTERM) leaves no
+   final-looking file, only the parts that ``resume`` continues from.
+
+``out_dir`` is locked against a second run (``io.OutLock``, the lock of ``designate``'s
+result sets), checked writable before the work, and a resumed run must find the same
+DTM by content (the SHA-256 of the whole file) and the same parameters.
 
 P(safe): ``map_region(..., site_probability=f)`` fills the ``p_safe`` column with
 ``f(site, patch)`` (``SiteProbability``), ``patch`` a ``Dem`` of the DTM around the site.
@@ -108,6 +115,8 @@ from .hazards import (distance_cost, get_strategy, hazard_classes, integrated_co
                       terrain_cost, weights_from_totals)
 from .io import (InputError, atomic_output, check_file, flush_behind, nan_to_none, write_json,
                  write_text)
+from .io.errors import DiskFullError, file_sha256
+from .io.writers import OutLock, check_writable, disk_full
 from .io.geotiff import heights_m, resolve_z_unit
 from .margins import MarginPolicy
 from .pipeline import HdaConfig
@@ -149,6 +158,8 @@ _CLASS_NODATA = 255
 _PHASE_WEIGHTS = {"scan": 0.04, "planes": 0.48, "distance": 0.12, "reduce": 0.01,
                   "write": 0.33, "sites": 0.02}
 _PART_VERSION = 1
+#: folder of ``out_dir/parts`` holding the final files until the whole map is done
+_STAGED = "staged"
 
 
 def _default_hda() -> HdaConfig:
@@ -424,7 +435,7 @@ class _Context:
 
     path: str
     parts: str
-    out_dir: str
+    out_dir: str        # where the tasks write the final files: parts/staged (``_commit``)
     grid: _Grid
     config: RegionMapConfig
     z_ref_m: float
@@ -1399,7 +1410,8 @@ class _Progress:
 # --------------------------------------------------------------------------- validation
 
 def _open_input(path, config: RegionMapConfig) -> tuple[_Grid, dict]:
-    """Open and check the DTM; returns its grid and a fingerprint for ``resume``.
+    """Open and check the DTM; returns its grid and a fingerprint for ``resume`` (all but
+    its content hash, which ``map_region`` adds: ``io.errors.file_sha256``).
 
     The rules are ``io.read_dem``'s (``io.geotiff.read_dem_file``), so that the tiles
     hold the values the in-memory pipeline reads: a north-up grid of square pixels, a
@@ -1461,8 +1473,8 @@ def _open_input(path, config: RegionMapConfig) -> tuple[_Grid, dict]:
                      (t.a, t.b, t.c, t.d, t.e, t.f), info.wkt if info is not None else None,
                      None if src.nodata is None else float(src.nodata), unit_m, b, scale, offset,
                      z_unit_m)
-        st = os.stat(path)
-        finger = {"path": os.path.abspath(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+        # the content hash ("sha256") is added by map_region once it holds --out's lock
+        finger = {"path": os.path.abspath(path), "size": os.stat(path).st_size,
                   "shape": [rows, cols], "transform": list(grid.transform), "crs": grid.crs_wkt,
                   "band": b, "dtype": str(dt), "scale": scale, "offset": offset,
                   "unit_m": unit_m, "z_unit_m": z_unit_m,
@@ -1487,7 +1499,12 @@ def _estimate_bytes(grid: _Grid, config: RegionMapConfig, d_bytes: int) -> int:
 
 
 def _check_out_dir(out_dir: str, resume: bool, record: dict) -> str:
-    """'new', 'resume' or 'done'; raises on anything else (before writing anything)."""
+    """'new', 'resume' or 'done'; raises on anything else (before writing anything).
+
+    A resumed map must come from the same DTM, by content (``record["input"]["sha256"]``,
+    the hash of the whole file: a DTM rewritten in place with the same size and time
+    stamp is another DTM), and the same parameters; the refusal names what changed.
+    """
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise InputError(f"--out must be a directory, got an existing file: {out_dir}")
     final = os.path.join(out_dir, "regionmap.json")
@@ -1498,16 +1515,33 @@ def _check_out_dir(out_dir: str, resume: bool, record: dict) -> str:
                 old = json.load(fh)
             if not resume:
                 raise InputError(f"{out_dir} already holds a region map; use --resume or another --out")
-            for key in ("input", "config"):
-                if old.get(key) != record[key]:
-                    what = "from another DTM" if key == "input" else "with other parameters"
-                    raise InputError(f"--resume: the region map in {out_dir} was made {what}")
+            fix = f"choose another --out (or delete {out_dir} to start again)"
+            was, now = old.get("input") or {}, record["input"]
+            if "sha256" not in was:
+                raise InputError(f"--resume: the region map in {out_dir} records no content hash of its DTM "
+                                 "(made by an older lunarhda), so a DTM changed in place cannot be told from "
+                                 f"the same one; {fix}")
+            changed = [k for k in sorted(set(was) | set(now)) if was.get(k) != now.get(k)]
+            if changed:
+                shown = "; ".join(f"{k}: {_short(was.get(k))} then, {_short(now.get(k))} now"
+                                  for k in changed[:3])
+                what = "changed in place since the map was started" if was.get("path") == now.get("path") \
+                    else "is another file"
+                raise InputError(f"--resume: the DTM {now['path']} {what} ({shown}): its tiles in {out_dir} "
+                                 f"would be mixed with the new ones; {fix}")
+            if old.get("config") != record["config"]:
+                raise InputError(f"--resume: the region map in {out_dir} was made with other parameters")
             return state
     if os.path.isdir(out_dir) and os.listdir(out_dir):
         raise InputError(f"--out {out_dir} exists and is not empty (and holds no region map)")
     if resume:
         raise InputError(f"--resume: {out_dir} holds no region map to resume")
     return "new"
+
+
+def _short(v) -> str:
+    text = "none" if v is None else str(v)
+    return text if len(text) <= 24 else text[:12] + "..."
 
 
 # --------------------------------------------------------------------------- driver
@@ -1573,23 +1607,53 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
                                 f"this {type(site_probability).__name__} is not "
                                 f"({' '.join(str(exc).split())[:200]})") from None
     out_dir = os.path.abspath(os.fspath(out_dir))
-    parent = os.path.dirname(out_dir)
     positive("timeout_s", timeout_s)
     grid, finger = _open_input(path, config)
-    record = {"version": _PART_VERSION, "input": finger, "config": config.to_record()}
-    state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
-    if state == "done":
-        return _result_from_record(out_dir)
-    d_bytes = 4 if _dist.big_distance(grid.rows, grid.cols) < 2 ** 32 else 8
-    # missing folders above --out are made, as every command makes them; the nearest one
-    # that exists takes the disk check and the workers' write probe, and a new run that
-    # fails removes the folders it made
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise InputError(f"--out must be a directory, got an existing file: {out_dir}")
+    check_writable(out_dir)
+    check_writable(os.path.dirname(out_dir))       # the lock file lies beside --out
+    # missing folders above --out are made, as every command makes them (the lock makes
+    # them); the nearest one that exists takes the disk check and the workers' write
+    # probe, and a new run that fails removes the folders it made
     made = []
-    while not os.path.exists(parent):
+    parent = os.path.dirname(out_dir)
+    while not os.path.lexists(parent):
         made.append(parent)
         parent = os.path.dirname(parent)
     if not os.path.isdir(parent):
         raise InputError(f"--out {out_dir}: {parent} is a file, not a directory")
+    # one run at a time on --out (the loser is refused here, having touched nothing)
+    lock = OutLock(out_dir).acquire()
+    state = None
+    try:
+        finger["sha256"] = file_sha256(finger["path"])
+        record = {"version": _PART_VERSION, "input": finger, "config": config.to_record()}
+        state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
+        if state == "done":
+            return _result_from_record(out_dir)
+        return _map_locked(path, out_dir, config, grid, record, state, parent, workers, scheduler,
+                           timeout_s, progress, site_probability)
+    except BaseException as exc:
+        full = disk_full(exc, out_dir) if state is not None else None
+        if full is not None and os.path.isdir(os.path.join(out_dir, "parts")):
+            raise DiskFullError(f"{full}; the finished tiles are kept in --out's parts/: rerun the same command "
+                                "with --resume") from None
+        if full is not None:
+            raise full from None
+        raise
+    finally:
+        lock.release()
+        if state in (None, "new") and not os.path.exists(out_dir):
+            for d in made:               # the lock made them, and nothing was left in them
+                with contextlib.suppress(OSError):
+                    os.rmdir(d)
+
+
+def _map_locked(path, out_dir, config, grid, record, state, parent, workers, scheduler, timeout_s,
+                progress, site_probability) -> RegionMapResult:
+    """``map_region`` once it holds ``--out``'s lock and ``state`` is 'new' or 'resume'."""
+    d_bytes = 4 if _dist.big_distance(grid.rows, grid.cols) < 2 ** 32 else 8
     need = _estimate_bytes(grid, config, d_bytes)
     free = shutil.disk_usage(parent).free
     if state == "new" and need > free:
@@ -1617,9 +1681,8 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         # parts for --resume
         if state == "new" and (runner.failed_to_start or isinstance(exc, InputError)):
             shutil.rmtree(os.path.join(out_dir, "parts"), ignore_errors=True)
-            for d in [out_dir, *made]:
-                with contextlib.suppress(OSError):
-                    os.rmdir(d)
+            with contextlib.suppress(OSError):
+                os.rmdir(out_dir)
         raise
     finally:
         runner.close(interrupted=interrupted)
@@ -1635,19 +1698,24 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     manifest = os.path.join(parts, "manifest.json")
     if not os.path.exists(manifest):
         write_json(manifest, record)
+    # the final files are written into parts/staged and moved into --out once all are
+    # there: a run that stops (a full disk, a kill) leaves nothing that looks finished
+    staged = os.path.join(parts, _STAGED)
+    os.makedirs(staged, exist_ok=True)
     for name in os.listdir(parts):          # a killed write leaves only temporary files
         if name.startswith(".tmp-") or name.endswith(".staging.tif"):
             os.unlink(os.path.join(parts, name))
-    for name in os.listdir(out_dir):
-        if name.startswith(".tmp-"):
-            os.unlink(os.path.join(out_dir, name))
+    for d in (staged, out_dir):
+        for name in os.listdir(d):
+            if name.startswith(".tmp-"):
+                os.unlink(os.path.join(d, name))
     step = max(1, -(-max(grid.rows, grid.cols) // 1200))
     bar = _Progress(progress)
     timings = {}
     tiles = grid.tiles()
     # one numba thread per task, also in this process: tiles are small, and a parallel
     # launch per kernel costs more than it gains there (on a loaded machine, 10x)
-    base = _Context(os.path.abspath(os.fspath(path)), parts, out_dir, grid, config, 0.0,
+    base = _Context(os.path.abspath(os.fspath(path)), parts, staged, grid, config, 0.0,
                     True, step)
 
     def pending(ctx, kind, items):
@@ -1740,7 +1808,7 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     # descriptions, quick-look) follow it on the first free worker
     t0 = time.perf_counter()
     todo = [n for n in _write_order(list(OUTPUTS))
-            if not os.path.exists(os.path.join(out_dir, f"{n}.tif"))
+            if not _final_exists(staged, out_dir, f"{n}.tif")
             or (n == "cost_integrated" and not os.path.exists(os.path.join(parts, "candidates.npz")))]
     bar.add("write", len(OUTPUTS), len(OUTPUTS) - len(todo))
     bar.add("sites", 1, 0)
@@ -1790,9 +1858,27 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
                          "median_tile_ns_per_cell": float(np.median(tile_ns))},
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
     })
-    write_json(os.path.join(out_dir, "regionmap.json"), nan_to_none(rec))
+    write_json(os.path.join(staged, "regionmap.json"), nan_to_none(rec))
+    _commit(staged, out_dir, files)
     return RegionMapResult(out_dir, status, tuple(sites), weights, (grid.rows, grid.cols),
                            grid.cell_size_m, files, computed, len(tiles) - computed, timings, rec)
+
+
+def _final_exists(staged: str, out_dir: str, name: str) -> bool:
+    """A final file is done: staged, or already moved into ``out_dir`` by a commit that
+    was stopped half-way (a file there without ``regionmap.json`` comes from nothing else)."""
+    return os.path.exists(os.path.join(staged, name)) or os.path.exists(os.path.join(out_dir, name))
+
+
+def _commit(staged: str, out_dir: str, files) -> None:
+    """Move the staged final files into ``out_dir``, ``regionmap.json`` (the mark of a
+    finished map) last: renames on one filesystem, which need no space."""
+    for name in sorted(files, key=lambda n: n == "regionmap.json"):
+        src = os.path.join(staged, name)
+        if os.path.exists(src):
+            os.replace(src, os.path.join(out_dir, name))
+    with contextlib.suppress(OSError):
+        os.rmdir(staged)
 
 
 def _result_from_record(out_dir: str) -> RegionMapResult:
