@@ -154,13 +154,26 @@ def test_designate_on_a_full_disk_in_gdal(tmp_path, samples, monkeypatch):  # no
     import rasterio.errors
 
     usage = shutil.disk_usage(tmp_path)
-    monkeypatch.setattr(writers.shutil, "disk_usage", lambda p: usage._replace(free=0))
+    calls = []   # the first call is the stage's up-front check: the disk fills after it
+    monkeypatch.setattr(writers.shutil, "disk_usage",
+                        lambda p: usage._replace(free=0) if calls.append(p) or len(calls) > 1 else usage)
     hit = _fail_replace(monkeypatch, lambda name: name.endswith(".tif"),
                         rasterio.errors.RasterioIOError("Write failed. See previous exception for details."))
     rc, out, err = _run(["designate", samples / "cloud.npy", "--out", tmp_path / "o", "--no-figures"])
     assert rc == 1 and hit
     assert "(0 bytes free there)" in _one_disk_line(err, ".tif")
     assert os.listdir(tmp_path) == []
+
+
+def test_designate_on_a_disk_too_small_is_refused_before_any_file(tmp_path, samples, monkeypatch):  # noqa: F811
+    # a result set that cannot fit is refused when the stage is made: no libtiff lines
+    import shutil
+
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(writers.shutil, "disk_usage", lambda p: usage._replace(free=100_000))
+    line = check(["designate", samples / "cloud.npy", "--out", tmp_path / "o", "--no-figures"], 1,
+                 "not enough space to write --out", work=tmp_path)
+    assert "the result set needs about 1.1 MB, 100.0 kB free in" in line
 
 
 def test_scan_on_a_full_disk(tmp_path, samples, monkeypatch):  # noqa: F811

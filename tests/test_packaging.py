@@ -29,7 +29,9 @@ def test_designate_a_npy_without_any_extra(tmp_path):
     assert r.returncode == 0, r.stderr
     # figures were asked for (the default) and cannot be drawn: said, not silent (beside the
     # detection-limit warning of this sparse cloud, issue 14)
-    assert [w for w in r.stderr.strip().splitlines() if "detection limit" not in w] == [
+    # (and the note that a cloud without a CRS is taken as metres, issue 26)
+    assert [w for w in r.stderr.strip().splitlines() if "detection limit" not in w
+            and not w.startswith("lunarhda: note: ")] == [
         "lunarhda: warning: figures skipped: matplotlib is not installed (pip install 'lunarhda[plot]')"]
     rec = json.loads((tmp_path / "o" / "result.json").read_text())
     assert rec["status"] == "ok" and "cost_integrated.tif" in rec["files"]

@@ -241,19 +241,25 @@ def test_region_map_site_probability_hook():
 
 
 def test_cli_lander_that_fits_nowhere(tmp_path, field, capsys):
-    # pads 100 m out on a map tens of metres wide: no site has its pads on the map (pads a
-    # kilometre out under a 0.3 m belly are refused as a unit slip, issue 26).
-    # The thesis strategy still answers (its rule does not involve the pads), P(safe) is 0
-    # and the run says why; the summary is printed without orientation or tilt (there are
-    # none) instead of failing after the outputs were written.
+    # pads 100 m out on a map tens of metres wide: no site can hold the lander, and the run
+    # says so before any work (issue 26; it used to run P(safe) to find P = 0 everywhere)
     np.save(tmp_path / "dem.npy", field.z_m)
     (tmp_path / "far.json").write_text('{"preset": "thesis", "pad_radius_m": 100.0}')
     out = tmp_path / "o"
     args = ["designate", str(tmp_path / "dem.npy"), "--cell-size", "0.25", "--out", str(out), "--no-figures",
             "--lander", str(tmp_path / "far.json"), "--min-psafe", "none"]
-    assert main(args) == 0
-    cap = capsys.readouterr()
-    assert "P(safe) is 0 everywhere" in cap.err and "fits at no site" in cap.err
-    assert "P(safe)    0.0000" in cap.out and "tilt - deg" in cap.out
-    assert json.loads((out / "result.json").read_text())["p_safe"] == 0.0
-    assert main(args + ["--strategy", "psafe"]) == 3
+    assert main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is 200.5 m across (pads and body), wider than the 24 x 24 m map" in err[0], err
+    assert not out.exists()
+
+
+def test_a_lander_whose_pads_never_land_on_known_ground_gets_p_0_and_says_why(field):
+    # a lander narrower than the map whose pads reach unknown ground wherever it stands: the
+    # thesis strategy still answers, P(safe) is 0 and the warning says why
+    from lunarhda.lander import get_lander
+
+    z = field.z_m.copy()
+    z[::8, :] = np.nan                 # a row of unknown nodes every 2 m
+    res = run_hda(Dem(z, field.cell_size_m), HdaConfig(lander=get_lander("thesis"), min_psafe=None))
+    assert any("P(safe) is 0 everywhere" in w and "fits at no site" in w for w in res.warnings), res.warnings

@@ -507,10 +507,14 @@ def _summary(res, extra: str = "") -> str:
         lines.append(f"status     NO SAFE SITE: {d.reason or 'every cell is a hazard, unknown, or too close to the map edge'}")
     if res.assessment is not None:
         u = res.assessment.unresolved
-        lines.append(f"rocks      below the grid: {'declared' if u.model.declared else 'estimated'} abundance "
-                     f"k = {u.k_mean:.3g}" + ("" if u.model.declared else f" (90 % {u.k_low:.2g}-{u.k_high:.2g}, "
-                                                f"{u.n_detections} detections, {u.n_false} false alarms)")
-                     + f"; rocks from {u.hazard_height_m:.2f} m tall break the lander, detected reliably from "
+        if math.isfinite(u.k_mean):
+            abundance = (f"{'declared' if u.model.declared else 'estimated'} abundance k = {u.k_mean:.3g}"
+                         + ("" if u.model.declared else f" (90 % {u.k_low:.2g}-{u.k_high:.2g}, "
+                                                       f"{u.n_detections} detections, {u.n_false} false alarms)"))
+        else:   # no ground off the slants and unknown cells to count rocks on
+            abundance = "abundance not estimated (no ground to count rocks on)"
+        lines.append(f"rocks      below the grid: {abundance}"
+                     + f"; rocks from {_fmt(u.hazard_height_m, '.2f')} m tall break the lander, detected reliably from "
                      + ("-" if not math.isfinite(u.detect_height_m) else f"{u.detect_height_m:.2f} m"))
     w = d.weights
     lines.append(f"weights    terrain {w['terrain']:.3f}  dtnr {w['dtnr']:.3f}  dtns {w['dtns']:.3f}")
@@ -538,7 +542,7 @@ def _range(stats, fmt) -> str:
 
 
 def _fmt(v, spec: str) -> str:
-    return "-" if v is None else format(v, spec)
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
 
 
 def _f3(v) -> str:

@@ -61,6 +61,16 @@ def write_maps(stage: OutputDir, res) -> list[str]:
     return names
 
 
+def _result_bytes(res, figures: bool, extra) -> int:
+    """An upper bound of a result set's size: every map uncompressed as float32, the extra
+    arrays, 2 MB a figure and 1 MB of JSON/GeoJSON."""
+    cells = int(np.prod(res.dem.shape))
+    n = len(MAPS) + len(PSAFE_MAPS)
+    extra_bytes = sum(int(getattr(v, "nbytes", 0) or getattr(getattr(v, "z_m", None), "nbytes", 0))
+                      for v in (extra or {}).values())
+    return 4 * cells * n + extra_bytes + (12 * 2_000_000 if figures else 0) + 1_000_000
+
+
 def write_outputs(res, out: str, *, figures: bool = True, inputs=(), command: str = "",
                   record: dict | None = None, safe_zone=None, reference=None, points=None,
                   extra: dict | None = None) -> tuple[list[str], dict]:
@@ -92,7 +102,7 @@ def write_outputs(res, out: str, *, figures: bool = True, inputs=(), command: st
     """
     record = dict(res.to_record() if record is None else record)
     record["files"] = []
-    with OutputDir(out, inputs=inputs, command=command) as stage:
+    with OutputDir(out, inputs=inputs, command=command, need_bytes=_result_bytes(res, figures, extra)) as stage:
         files = write_maps(stage, res)
         for name, value in (extra or {}).items():
             if name.endswith(".npy"):

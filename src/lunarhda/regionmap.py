@@ -1420,7 +1420,7 @@ class _Progress:
 
 # --------------------------------------------------------------------------- validation
 
-def _scan_fills(src, grid: _Grid, dtype, path: str):
+def _scan_fills(path: str, grid: _Grid):
     """Refuse a DTM with an undeclared nodata fill or implausible elevations, before any
     tile: the rule of ``io.read_dem`` (``io.fills``), applied window by window over the
     whole file (sentinel counts and extremes exact; the plateau test on a sample)."""
@@ -1429,21 +1429,24 @@ def _scan_fills(src, grid: _Grid, dtype, path: str):
     from .io.fills import FillScan, check_known
     from .io.registry import MAX_ELEVATION_M
 
-    scan = FillScan(grid.rows * grid.cols, dtype, grid.scale * grid.z_unit_m)
+    import rasterio
+
     band = grid.band
     step = max(1, min(grid.rows, (1 << 24) // max(grid.cols, 1)))
-    for r0 in range(0, grid.rows, step):
-        w = Window(0, r0, grid.cols, min(step, grid.rows - r0))
-        try:
-            m = src.read(band, window=w, masked=True)
-        except Exception as exc:  # rasterio's IO errors: name the rows, as the tiles do
-            why = " ".join(str(getattr(exc, "__cause__", None) or exc).split())[:200]
-            raise InputError(f"{path}: cannot read rows {r0}-{r0 + w.height - 1} (truncated or corrupt "
-                             f"file?): {why}") from None
-        data, valid = m.data, ~np.ma.getmaskarray(m)
-        if grid.declared_nodata is not None:
-            valid &= ~declared_nodata_mask(data, grid.declared_nodata)
-        scan.update(data, valid)
+    with rasterio.open(path) as src:
+        scan = FillScan(grid.rows * grid.cols, src.dtypes[band - 1], grid.scale * grid.z_unit_m)
+        for r0 in range(0, grid.rows, step):
+            w = Window(0, r0, grid.cols, min(step, grid.rows - r0))
+            try:
+                m = src.read(band, window=w, masked=True)
+            except Exception as exc:  # rasterio's IO errors: name the rows, as the tiles do
+                why = " ".join(str(getattr(exc, "__cause__", None) or exc).split())[:200]
+                raise InputError(f"{path}: cannot read rows {r0}-{r0 + w.height - 1} (truncated or corrupt "
+                                 f"file?): {why}") from None
+            data, valid = m.data, ~np.ma.getmaskarray(m)
+            if grid.declared_nodata is not None:
+                valid &= ~declared_nodata_mask(data, grid.declared_nodata)
+            scan.update(data, valid)
     check_known(scan.n_valid, grid.rows * grid.cols, path)
     scan.verdict(path)
     if scan.n_valid:
@@ -1519,7 +1522,6 @@ def _open_input(path, config: RegionMapConfig) -> tuple[_Grid, dict]:
                      (t.a, t.b, t.c, t.d, t.e, t.f), info.wkt if info is not None else None,
                      None if src.nodata is None else float(src.nodata), unit_m, b, scale, offset,
                      z_unit_m, config.nodata)
-        _scan_fills(src, grid, dt, path)
         # the content hash ("sha256") is added by map_region once it holds --out's lock
         finger = {"path": os.path.abspath(path), "size": os.stat(path).st_size,
                   "shape": [rows, cols], "transform": list(grid.transform), "crs": grid.crs_wkt,
@@ -1689,6 +1691,7 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         state = _check_out_dir(out_dir, resume, json.loads(json.dumps(record)))
         if state == "done":
             return _result_from_record(out_dir)
+        _scan_fills(path, grid)            # the whole DTM, before any tile (the content is the one hashed)
         return _map_locked(path, out_dir, config, grid, record, state, parent, workers, scheduler,
                            timeout_s, progress, site_probability)
     except BaseException as exc:

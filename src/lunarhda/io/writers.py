@@ -382,11 +382,15 @@ class OutputDir:
         Input files or directories: ``path`` may not overlap any of them.
     command : str
         Recorded in the marker.
+    need_bytes : int
+        About how much the result set will take: a disk with less free space is refused
+        when the stage is made, before any file is written (GDAL's writers print libtiff's
+        own lines on stderr when they meet a full disk).
     """
 
     MARKER = ".lunarhda"
 
-    def __init__(self, path, *, inputs=(), command: str = ""):
+    def __init__(self, path, *, inputs=(), command: str = "", need_bytes: int = 0):
         given = os.fspath(path)
         if not given.strip():
             raise InputError(f"--out must name a directory, got {given!r}")
@@ -432,6 +436,7 @@ class OutputDir:
         self.parent = os.path.dirname(final)
         self.command = command
         self.path = None
+        self.need_bytes = int(need_bytes)
         self._lock_obj = OutLock(final, given)
         self._stage_prefix = f".{os.path.basename(final)}.lunarhda-stage-"
 
@@ -441,8 +446,16 @@ class OutputDir:
             for name in os.listdir(self.parent):  # stages of killed runs (we hold the lock)
                 if name.startswith(self._stage_prefix):
                     shutil.rmtree(os.path.join(self.parent, name), ignore_errors=True)
+            free = shutil.disk_usage(self.parent).free
+            if self.need_bytes > free:
+                raise DiskFullError(f"not enough space to write --out {self.given}: the result set needs about "
+                                    f"{_size(self.need_bytes)}, {_size(free)} free in {self.parent}: free some "
+                                    "space or choose another --out")
             self.path = tempfile.mkdtemp(prefix=self._stage_prefix, dir=self.parent)
             os.chmod(self.path, 0o777 & ~_umask())
+        except DiskFullError:
+            self._lock_obj.release()
+            raise
         except BaseException as exc:
             self._lock_obj.release()
             full = disk_full(exc, os.path.join(self.parent, self._stage_prefix))
