@@ -37,6 +37,7 @@ from .designation import PSAFE_MARGIN, Designation, designate
 from .detection import DetectionLimits, SamplingGeometry, detection_limits
 from .footprint import Footprint
 from .hazards import DISTANCE_FORMS, TERRAIN_FORMS, HazardMaps, HazardThresholds, get_strategy, hazard_maps
+from .core.threads import kernel_threads
 from .lander import Lander, get_lander, lander_for_footprint
 from .lidar import LidarConfig, LidarScan, scan
 from .margins import MarginPolicy, margin_maps, parse_margin
@@ -693,7 +694,14 @@ def _note(progress, message: str, seconds: float | None = None):
         progress(message, seconds)
 
 
-def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, progress=None, *,
+def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, progress=None, **kw) -> HdaResult:
+    """``_run_dem_stages`` with the kernels' threads chosen by the grid's size
+    (``core.threads``: a small frame runs on one thread)."""
+    with kernel_threads(dem.z_m.size):
+        return _run_dem_stages(dem, config, rng, regridded, timings, progress, **kw)
+
+
+def _run_dem_stages(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, progress=None, *,
              source=None, level=None, level_report=None, z_unit_m=1.0, warnings=(),
              geometry: SamplingGeometry | None = None, sigma=None) -> HdaResult:
     """The stages after the DEM. ``sigma``: ``(height_sigma or None, Sampling or None,
@@ -1002,7 +1010,8 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
     check_grid(shape, gsd, config)
     _note(progress, f"regridding {pts.shape[0]:,} points onto {shape[0]} x {shape[1]} cells at {gsd:g} m",
           pts.shape[0] * 2e-8)
-    rg, sigma, rg_warn = _regrid_with_sigma(pts, gsd, origin_m, shape, crs, crs_unit, config, noise)
+    with kernel_threads(int(shape[0]) * int(shape[1])):
+        rg, sigma, rg_warn = _regrid_with_sigma(pts, gsd, origin_m, shape, crs, crs_unit, config, noise)
     if rg_warn:
         extra["warnings"] = tuple(extra.get("warnings", ())) + rg_warn
     t1 = time.perf_counter()
@@ -1092,13 +1101,15 @@ def simulate_single_shot(reference: Dem, lidar: LidarConfig = LidarConfig(),
     n = lidar.samples if config.gsd_m is None else int(np.ceil(lidar.swath_m / gsd))
     check_grid((n + 1, n + 1), gsd, config)
     t0 = time.perf_counter()
-    sc = scan(reference, lidar, rng)
-    t1 = time.perf_counter()
-    origin, shape = grid_for_scan(sc.nadir_xy_m, gsd, n)
-    if sc.points.shape[0] < MIN_POINTS:
-        raise ValueError(f"the scan returned {sc.points.shape[0]} points, need at least {MIN_POINTS}")
-    rg, sigma, rg_warn = _regrid_with_sigma(sc.points, gsd, origin, shape, reference.crs, reference.crs_unit_m,
-                                            config, sc.noise if config.noise == "auto" else None, scan_noise=sc.noise)
+    with kernel_threads((n + 1) * (n + 1)):
+        sc = scan(reference, lidar, rng)
+        t1 = time.perf_counter()
+        origin, shape = grid_for_scan(sc.nadir_xy_m, gsd, n)
+        if sc.points.shape[0] < MIN_POINTS:
+            raise ValueError(f"the scan returned {sc.points.shape[0]} points, need at least {MIN_POINTS}")
+        rg, sigma, rg_warn = _regrid_with_sigma(sc.points, gsd, origin, shape, reference.crs,
+                                                reference.crs_unit_m, config,
+                                                sc.noise if config.noise == "auto" else None, scan_noise=sc.noise)
     t2 = time.perf_counter()
     res = _run_dem(rg.dem, replace(config, gsd_m=gsd), rng, rg,
                    {"scan": 1e3 * (t1 - t0), "regrid": 1e3 * (t2 - t1)},

@@ -70,7 +70,7 @@ import numpy as np
 
 from ._validate import non_negative, positive_int
 from .core.regrid import MOM_C, MOM_N, MOM_W2, N_MOMENTS, splat_moments
-from .core.sampling import node_sigma
+from .core.sampling import grid_knn, local_plane_fit, node_sigma
 
 __all__ = ["RayNoise", "SensorNoise", "EmpiricalNoise", "SamplingModel", "Sampling",
            "point_covariance", "splat_with_noise", "sampling_from_moments", "surface_normals", "relief_map",
@@ -366,32 +366,18 @@ class EmpiricalNoise:
         close, noisy neighbours is steep by noise alone, and leaving those out would leave
         out the large residuals with them.
         """
-        from scipy.spatial import cKDTree
-
         ks = (self.neighbours,) if ks is None else tuple(ks)
         kq = max(max(ks), 12)
         if pts.shape[0] < max(self.min_points, kq + 1):
             raise ValueError(f"cannot estimate the noise from the points: only {pts.shape[0]} returns "
                              f"(need {max(self.min_points, kq + 1)}); give a sensor model (SensorNoise) instead")
-        dist, idx = cKDTree(pts[:, :2]).query(pts[:, :2], kq + 1)
+        pts = np.ascontiguousarray(pts, dtype=np.float64)
+        dist, idx = nearest_neighbours(pts[:, :2], kq)
         spacing = float(np.median(dist[:, 1]))
 
         def fit(k, good=None):
-            nb = pts[idx[:, 1:k + 1]]                                          # (N, k, 3)
-            w = np.ones(nb.shape[:2]) if good is None else good[idx[:, 1:k + 1]].astype(float)
-            dx = nb[:, :, 0] - pts[:, None, 0]
-            dy = nb[:, :, 1] - pts[:, None, 1]
-            X = np.stack([np.ones_like(dx), dx, dy], axis=-1)                  # (N, k, 3)
-            A = np.einsum("nk,nki,nkj->nij", w, X, X)
-            bz = np.einsum("nk,nki,nk->ni", w, X, nb[:, :, 2])
-            det = np.linalg.det(A)
-            scale = np.einsum("nii->n", A) ** 3
-            ok = (np.abs(det) > 1e-10 * np.maximum(scale, 1e-300)) & (w.sum(axis=1) >= 4)
-            inv = np.zeros_like(A)
-            inv[ok] = np.linalg.inv(A[ok])
-            beta = np.einsum("nij,nj->ni", inv, bz)
-            r = np.where(ok, (pts[:, 2] - beta[:, 0]) / np.sqrt(1.0 + np.abs(inv[:, 0, 0])), 0.0)
-            return r, ok, beta, np.sum(w * (dx * dx + dy * dy), axis=1) / np.maximum(w.sum(axis=1), 1.0)
+            g = np.ones(pts.shape[0], dtype=np.bool_) if good is None else np.ascontiguousarray(good)
+            return local_plane_fit(pts, idx, k, g)
 
         # a first pass finds the returns far off their neighbours' plane (a rock, an outlier);
         # the second leaves them out of the others' planes, so that they do not spread
@@ -742,3 +728,52 @@ def splat_with_noise(points: np.ndarray, noise, x0: float, y0: float, s: float, 
         return E, W, used, M, f"empirical: {sigma:.4g} m from the residuals"
     raise TypeError("noise must be RayNoise, SensorNoise or EmpiricalNoise, got "
                     f"{type(noise).__name__}")
+
+
+def local_plane_fit_reference(pts: np.ndarray, idx: np.ndarray, k: int, good: np.ndarray | None = None):
+    """The NumPy form of ``core.sampling.local_plane_fit`` (the slow, obvious oracle):
+    the normal equations of every return's neighbour plane by ``einsum`` and
+    ``numpy.linalg``; same returns."""
+    nb = pts[idx[:, 1:k + 1]]                                          # (N, k, 3)
+    w = np.ones(nb.shape[:2]) if good is None else good[idx[:, 1:k + 1]].astype(float)
+    dx = nb[:, :, 0] - pts[:, None, 0]
+    dy = nb[:, :, 1] - pts[:, None, 1]
+    X = np.stack([np.ones_like(dx), dx, dy], axis=-1)                  # (N, k, 3)
+    A = np.einsum("nk,nki,nkj->nij", w, X, X)
+    bz = np.einsum("nk,nki,nk->ni", w, X, nb[:, :, 2])
+    det = np.linalg.det(A)
+    scale = np.einsum("nii->n", A) ** 3
+    ok = (np.abs(det) > 1e-10 * np.maximum(scale, 1e-300)) & (w.sum(axis=1) >= 4)
+    inv = np.zeros_like(A)
+    inv[ok] = np.linalg.inv(A[ok])
+    beta = np.einsum("nij,nj->ni", inv, bz)
+    r = np.where(ok, (pts[:, 2] - beta[:, 0]) / np.sqrt(1.0 + np.abs(inv[:, 0, 0])), 0.0)
+    return r, ok, beta, np.sum(w * (dx * dx + dy * dy), axis=1) / np.maximum(w.sum(axis=1), 1.0)
+
+
+#: ``nearest_neighbours`` searches a bucket grid while no bucket holds more points than this
+KNN_MAX_BUCKET = 48
+
+
+def nearest_neighbours(xy: np.ndarray, k: int):
+    """The ``k`` nearest other points of each point in the plane: ``(dist, idx)``, both
+    ``(N, k + 1)``, column 0 the point itself (``core.sampling.grid_knn``).
+
+    A bucket grid (about two points a bucket) is exact and 2-5x faster than a k-d tree on
+    a lidar frame, whose returns are spread evenly; on clustered points (a bucket holding
+    more than ``KNN_MAX_BUCKET``) the k-d tree (``scipy.spatial.cKDTree``) answers instead.
+    """
+    xy = np.ascontiguousarray(xy, dtype=np.float64)
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    n = xy.shape[0]
+    h = math.sqrt(max(float(np.prod(hi - lo)), 1e-300) / n * 2.0)
+    if h > 0 and np.all(hi > lo):
+        nx, ny = (min(int(v) + 1, 1 << 15) for v in (hi - lo) / h)
+        h = max((hi[0] - lo[0]) / nx, (hi[1] - lo[1]) / ny) * (1.0 + 1e-12)
+        ij = np.minimum(((xy - lo) / h).astype(np.int64), [nx - 1, ny - 1])
+        if np.bincount(ij[:, 1] * nx + ij[:, 0]).max() <= KNN_MAX_BUCKET:
+            return grid_knn(xy, int(k))
+    from scipy.spatial import cKDTree
+
+    dist, idx = cKDTree(xy).query(xy, int(k) + 1)
+    return dist, np.ascontiguousarray(idx, dtype=np.int64)

@@ -8,7 +8,7 @@ import numpy as np
 from ._jit import njit, prange
 from .regrid import MOM_C, MOM_D2, MOM_N, MOM_SX, MOM_SY, MOM_W2
 
-__all__ = ["mirror_point_covariance", "node_sigma"]
+__all__ = ["mirror_point_covariance", "node_sigma", "local_plane_fit", "grid_knn"]
 
 
 @njit(parallel=True)
@@ -131,3 +131,193 @@ def node_sigma(Z: np.ndarray, W: np.ndarray, M: np.ndarray, s: float, relief_slo
             neff[r, c] = w * w / w2 if w2 > 0.0 else 0.0
             drms[r, c] = math.sqrt(d2)
     return total, meas, interp, neff, drms
+
+
+@njit(parallel=True)
+def local_plane_fit(pts: np.ndarray, idx: np.ndarray, k: int, good: np.ndarray):
+    """Weighted least-squares plane ``z = b0 + b1 dx + b2 dy`` through each return's ``k``
+    nearest neighbours (``idx[n, 1:k + 1]``, the return itself excluded), coordinates
+    relative to the return (``EmpiricalNoise`` "localplane"; the reference is the NumPy
+    form ``lunarhda.sampling.local_plane_fit_reference``).
+
+    Parameters
+    ----------
+    pts : (N, 3) float array, m
+    idx : (N, >= k + 1) int array
+        Neighbour indices, nearest first, column 0 the return itself.
+    k : int
+    good : (N,) bool array
+        Weight 1 for good neighbours, 0 for the others (all True: unweighted).
+
+    Returns
+    -------
+    r : (N,) float array
+        ``(z - b0) / sqrt(1 + |A^-1[0, 0]|)``, the standardised residual (0 where not ok).
+    ok : (N,) bool array
+        The neighbours span a plane: ``|det A| > 1e-10 trace(A)^3`` and at least 4 of
+        them have weight 1.
+    beta : (N, 3) float array
+        Plane coefficients (0 where not ok).
+    msd : (N,) float array, m^2
+        Weighted mean squared horizontal distance of the neighbours.
+    """
+    n = pts.shape[0]
+    r = np.zeros(n)
+    ok = np.zeros(n, dtype=np.bool_)
+    beta = np.zeros((n, 3))
+    msd = np.zeros(n)
+    for i in prange(n):
+        x0 = pts[i, 0]
+        y0 = pts[i, 1]
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+        b0 = b1 = b2 = 0.0
+        d2 = 0.0
+        for j in range(1, k + 1):
+            q = idx[i, j]
+            if not good[q]:
+                continue
+            dx = pts[q, 0] - x0
+            dy = pts[q, 1] - y0
+            z = pts[q, 2]
+            a00 += 1.0
+            a01 += dx
+            a02 += dy
+            a11 += dx * dx
+            a12 += dx * dy
+            a22 += dy * dy
+            b0 += z
+            b1 += dx * z
+            b2 += dy * z
+            d2 += dx * dx + dy * dy
+        msd[i] = d2 / max(a00, 1.0)
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        scale = (a00 + a11 + a22) ** 3
+        if not (abs(det) > 1e-10 * max(scale, 1e-300) and a00 >= 4.0):
+            continue
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        e0 = (c00 * b0 + c01 * b1 + c02 * b2) / det
+        e1 = (c01 * b0 + c11 * b1 + c12 * b2) / det
+        e2 = (c02 * b0 + c12 * b1 + c22 * b2) / det
+        ok[i] = True
+        beta[i, 0] = e0
+        beta[i, 1] = e1
+        beta[i, 2] = e2
+        r[i] = (pts[i, 2] - e0) / math.sqrt(1.0 + abs(c00 / det))
+    return r, ok, beta, msd
+
+
+@njit
+def _bucket(xy: np.ndarray, h: float, x0: float, y0: float, nx: int, ny: int):
+    n = xy.shape[0]
+    cell = np.empty(n, dtype=np.int64)
+    count = np.zeros(nx * ny + 1, dtype=np.int64)
+    for i in range(n):
+        cx = min(max(int((xy[i, 0] - x0) / h), 0), nx - 1)
+        cy = min(max(int((xy[i, 1] - y0) / h), 0), ny - 1)
+        cell[i] = cy * nx + cx
+        count[cell[i] + 1] += 1
+    for c in range(nx * ny):
+        count[c + 1] += count[c]
+    order = np.empty(n, dtype=np.int64)
+    fill = count[:-1].copy()
+    for i in range(n):
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    return cell, count, order
+
+
+@njit(parallel=True)
+def grid_knn(xy: np.ndarray, k: int):
+    """The ``k`` nearest other points of every point in the plane (exact), by a bucket
+    grid searched ring by ring; column 0 is the point itself (distance 0), then its
+    neighbours nearest first (ties: the smaller index first).
+
+    Same neighbours as ``scipy.spatial.cKDTree(xy).query(xy, k + 1)`` but for the order of
+    equal distances and for duplicated points (a tree may list a duplicate before the
+    point itself); the reference in the tests is the tree.
+
+    Parameters
+    ----------
+    xy : (N, 2) float array, m (N > k)
+    k : int
+
+    Returns
+    -------
+    dist : (N, k + 1) float array, m
+    idx : (N, k + 1) int64 array
+    """
+    n = xy.shape[0]
+    x0 = xy[0, 0]
+    x1 = x0
+    y0 = xy[0, 1]
+    y1 = y0
+    for i in range(n):
+        x0 = min(x0, xy[i, 0])
+        x1 = max(x1, xy[i, 0])
+        y0 = min(y0, xy[i, 1])
+        y1 = max(y1, xy[i, 1])
+    area = max((x1 - x0) * (y1 - y0), 1e-300)
+    h = math.sqrt(area / n * 2.0)                       # about two points a cell
+    if not h > 0.0:
+        h = max(x1 - x0, y1 - y0, 1e-300)
+    nx = min(int((x1 - x0) / h) + 1, 1 << 15)
+    ny = min(int((y1 - y0) / h) + 1, 1 << 15)
+    h = max((x1 - x0) / nx, (y1 - y0) / ny) * (1.0 + 1e-12)
+    if not h > 0.0:
+        h = 1.0
+    cell, start, order = _bucket(xy, h, x0, y0, nx, ny)
+    dist = np.empty((n, k + 1))
+    idx = np.empty((n, k + 1), dtype=np.int64)
+    for i in prange(n):
+        bd = np.full(k, np.inf)
+        bi = np.full(k, n, dtype=np.int64)
+        px = xy[i, 0]
+        py = xy[i, 1]
+        cx = cell[i] % nx
+        cy = cell[i] // nx
+        ex = min(px - (x0 + cx * h), x0 + (cx + 1) * h - px)
+        ey = min(py - (y0 + cy * h), y0 + (cy + 1) * h - py)
+        edge = max(min(ex, ey), 0.0)
+        r = 0
+        while True:
+            for gy in range(cy - r, cy + r + 1):
+                if gy < 0 or gy >= ny:
+                    continue
+                ring_row = gy == cy - r or gy == cy + r
+                gx = cx - r
+                while gx <= cx + r:
+                    if 0 <= gx < nx:
+                        c = gy * nx + gx
+                        for t in range(start[c], start[c + 1]):
+                            j = order[t]
+                            if j == i:
+                                continue
+                            dx = xy[j, 0] - px
+                            dy = xy[j, 1] - py
+                            d = dx * dx + dy * dy
+                            if d < bd[k - 1] or (d == bd[k - 1] and j < bi[k - 1]):
+                                m = k - 1
+                                while m > 0 and (bd[m - 1] > d or (bd[m - 1] == d and bi[m - 1] > j)):
+                                    bd[m] = bd[m - 1]
+                                    bi[m] = bi[m - 1]
+                                    m -= 1
+                                bd[m] = d
+                                bi[m] = j
+                    gx = gx + 1 if ring_row or r == 0 else gx + 2 * r
+            # every point beyond ring r lies at least r h + edge away
+            reach = r * h + edge
+            if bd[k - 1] <= reach * reach or (cx - r <= 0 and cy - r <= 0 and cx + r >= nx - 1
+                                               and cy + r >= ny - 1):
+                break
+            r += 1
+        dist[i, 0] = 0.0
+        idx[i, 0] = i
+        for m in range(k):
+            dist[i, m + 1] = math.sqrt(bd[m])
+            idx[i, m + 1] = bi[m]
+    return dist, idx
