@@ -75,6 +75,7 @@ from .fusion import DemAccumulator
 from .lander import Lander, get_lander
 from .margins import MarginPolicy
 from .pipeline import HdaConfig
+from .core.threads import kernel_threads
 from .psafe import PsafeConfig, lander_safety
 from .sampling import SamplingModel
 from .sensors import Pose, TofCamera, capture
@@ -692,6 +693,10 @@ class _Selector:
 
     def __call__(self, dem: Dem, sigma: np.ndarray):
         """(score map where larger is better, eligible mask, P(safe) map or None, stage ms)."""
+        with kernel_threads(dem.z_m.size):      # a descent map is small: one thread (core.threads)
+            return self._score(dem, sigma)
+
+    def _score(self, dem: Dem, sigma: np.ndarray):
         cfg = self.config
         t0 = time.perf_counter()
         if cfg.selection == "psafe":

@@ -1012,10 +1012,10 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
           pts.shape[0] * 2e-8)
     with kernel_threads(int(shape[0]) * int(shape[1])):
         rg, sigma, rg_warn = _regrid_with_sigma(pts, gsd, origin_m, shape, crs, crs_unit, config, noise)
+        geom = _points_geometry(rg, pts)
+        t1 = time.perf_counter()            # "regrid": the grid, its sigma and the noise estimate
     if rg_warn:
         extra["warnings"] = tuple(extra.get("warnings", ())) + rg_warn
-    t1 = time.perf_counter()
-    geom = _points_geometry(rg, pts)
     return _run_dem(rg.dem, config, rng, rg, {"regrid": 1e3 * (t1 - t0)}, progress, geometry=geom,
                     sigma=sigma, **extra)
 
