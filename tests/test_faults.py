@@ -23,7 +23,8 @@ from lunarhda.io import writers
 
 EXE = os.path.join(os.path.dirname(sys.executable), "lunarhda")
 SRC = os.path.join(os.path.dirname(__file__), "..", "src")
-MAP_FINALS = ("sites.csv", "sites.geojson", "quicklook.png", "regionmap.json", "cost_integrated.tif")
+# a Moon DTM (synthdtm): its sites as GeoPackage, no RFC 7946 GeoJSON (issue 24)
+MAP_FINALS = ("sites.csv", "sites.gpkg", "quicklook.png", "regionmap.json", "cost_integrated.tif")
 
 
 @pytest.fixture(scope="module")

@@ -49,14 +49,26 @@ def test_autzen_rasters_overlay_the_laz_in_its_own_crs(autzen_out):
     assert rec["crs"]["unit"] == "foot" and "Lambert" in rec["crs"]["wkt"]
 
 
-def test_target_geojson_in_the_output_crs(autzen_out):
+def test_target_vectors_in_the_output_crs(autzen_out):
+    # issue 24: the output CRS's copy is target.gpkg; target.geojson is RFC 7946 (WGS 84,
+    # tests/test_gis_outputs.py)
+    import struct
+
+    import pyproj
+    from pyogrio.raw import read
+
     rec = json.loads((autzen_out / "result.json").read_text())
     gj = json.loads((autzen_out / "target.geojson").read_text())
-    assert gj["type"] == "FeatureCollection" and gj["units"] == "foot" and "Lambert" in gj["crs_wkt"]
-    point = next(f for f in gj["features"] if f["properties"]["kind"] == "target")
-    poly = next(f for f in gj["features"] if f["properties"]["kind"] == "footprint")
-    assert point["geometry"]["coordinates"] == pytest.approx([rec["target"]["x"], rec["target"]["y"]])
-    ring = np.array(poly["geometry"]["coordinates"][0])
+    assert gj["type"] == "FeatureCollection" and "crs" not in gj
+    meta, _, geoms, fields = read(autzen_out / "target.gpkg")
+    c = pyproj.CRS.from_user_input(meta["crs"])
+    assert c.axis_info[0].unit_name == "foot" and "Lambert" in c.to_wkt()
+    kinds = list(fields[list(meta["fields"]).index("kind")])
+    point = geoms[kinds.index("target")]
+    poly = geoms[kinds.index("footprint")]
+    assert struct.unpack("<dd", point[5:21]) == pytest.approx((rec["target"]["x"], rec["target"]["y"]))
+    point = {"geometry": {"coordinates": list(struct.unpack("<dd", point[5:21]))}}
+    ring = np.frombuffer(poly[13:], "<f8").reshape(-1, 2)
     # the 5 m square footprint is 16.4 ft a side, centred on the target
     assert np.ptp(ring[:, 0]) == pytest.approx(5 / 0.3048) and np.ptp(ring[:, 1]) == pytest.approx(5 / 0.3048)
     assert ring.mean(axis=0) == pytest.approx(point["geometry"]["coordinates"], abs=1e-6) or \

@@ -155,7 +155,8 @@ def test_outputs_are_georeferenced_cloud_optimised_geotiffs(tmp_path):
     res = map_region(path, tmp_path / "out", RegionMapConfig(tile=128), workers=0, progress=False)
     with rasterio.open(path) as src:
         crs, transform = src.crs, src.transform
-    assert set(res.files) == {f"{n}.tif" for n in OUTPUTS} | {"sites.geojson", "sites.csv",
+    # a Moon CRS: the sites as GeoPackage only (no RFC 7946 GeoJSON off the Earth, issue 24)
+    assert set(res.files) == {f"{n}.tif" for n in OUTPUTS} | {"sites.gpkg", "sites.csv",
                                                             "quicklook.png", "regionmap.json"}
     assert sorted(os.listdir(res.out_dir)) == sorted(res.files)     # parts removed
     for name, (kind, desc, unit, _) in OUTPUTS.items():
@@ -168,7 +169,8 @@ def test_outputs_are_georeferenced_cloud_optimised_geotiffs(tmp_path):
             assert t.units == ((unit or None),)
             if kind == "float":
                 assert t.dtypes[0] == "float32" and np.isnan(t.nodata)
-                assert t.tags(ns="IMAGE_STRUCTURE").get("COMPRESSION") is None
+                assert t.tags(ns="IMAGE_STRUCTURE")["COMPRESSION"] == "ZSTD"          # issue 24
+                assert t.tags(ns="IMAGE_STRUCTURE")["PREDICTOR"] == "3"
             else:
                 assert t.dtypes[0] == "uint8"
                 assert t.tags(ns="IMAGE_STRUCTURE")["COMPRESSION"] == "ZSTD"
@@ -180,10 +182,10 @@ def test_outputs_are_georeferenced_cloud_optimised_geotiffs(tmp_path):
     assert (_read(res.out_dir, "cost_terrain")[unknown] == 1.0).all()
     assert (_read(res.out_dir, "distance_rock_m")[unknown] == 0.0).all()
     # the sites: footprints in the input CRS, at least the separation apart, eligible
-    gj = json.load(open(os.path.join(res.out_dir, "sites.geojson")))
+    gj = _sites_vector(res.out_dir)
     import pyproj
 
-    assert pyproj.CRS.from_wkt(gj["crs_wkt"]).equals(pyproj.CRS.from_wkt(crs.to_wkt()))
+    assert pyproj.CRS.from_user_input(gj["crs"]).equals(pyproj.CRS.from_wkt(crs.to_wkt()))
     assert len(gj["features"]) == res.record["config"]["sites"]
     elig = _read(res.out_dir, "eligible")
     xy = []
@@ -232,8 +234,29 @@ def _digest(out):
     h = {n: hashlib.sha256(open(os.path.join(out, f"{n}.tif"), "rb").read()).hexdigest()
          for n in OUTPUTS}
     h["sites.csv"] = open(os.path.join(out, "sites.csv")).read()
-    h["sites.geojson"] = open(os.path.join(out, "sites.geojson")).read()
+    h["sites.gpkg"] = repr(_sites_vector(out))
     return h
+
+
+def _sites_vector(out):
+    """``sites.gpkg`` read back by GDAL (pyogrio) as GeoJSON-like features, rings decoded
+    from the WKB: a GeoPackage's bytes hold its write time."""
+    import struct
+
+    from pyogrio.raw import read
+
+    meta, _, geoms, fields = read(os.path.join(out, "sites.gpkg"))
+    feats = []
+    for k, g in enumerate(geoms):
+        n = struct.unpack("<I", g[9:13])[0]
+        ring = np.frombuffer(g[13:13 + 16 * n], "<f8").reshape(n, 2).tolist()
+        props = {}
+        for name, col in zip(meta["fields"], fields):
+            v = col[k]
+            props[str(name)] = None if isinstance(v, float) and np.isnan(v) else \
+                (v.item() if hasattr(v, "item") else v)
+        feats.append({"geometry": {"type": "Polygon", "coordinates": [ring]}, "properties": props})
+    return {"crs": meta["crs"], "features": feats}
 
 
 @pytest.fixture(scope="module")
@@ -406,8 +429,7 @@ def test_no_safe_site_is_said(tmp_path, capsys):
     assert "NO SAFE SITE" in out
     rec = json.load(open(tmp_path / "out" / "regionmap.json"))
     assert rec["status"] == "no_safe_site" and rec["sites"] == []
-    gj = json.load(open(tmp_path / "out" / "sites.geojson"))
-    assert gj["features"] == []
+    assert _sites_vector(tmp_path / "out")["features"] == []
 
 
 class _HalfSafe:
@@ -627,10 +649,12 @@ def test_a_dtm_in_feet_is_mapped_in_metres_like_read_dem(tmp_path):
     # the site in the CRS's feet, the designation in metres
     u = mem.dem.crs_unit_m
     assert (best.x * u, best.y * u) == pytest.approx((mem.designation.x_m, mem.designation.y_m))
-    gj = json.load(open(os.path.join(res.out_dir, "sites.geojson")))
+    gj = _sites_vector(res.out_dir)                      # the native CRS's feet (issue 24)
     ring = np.array(gj["features"][0]["geometry"]["coordinates"][0])
     assert np.ptp(ring[:, 0]) * u == pytest.approx(5.0)                  # a 5 m footprint
-    assert gj["units"].lower().startswith("us survey foot")
+    import pyproj
+
+    assert pyproj.CRS.from_user_input(gj["crs"]).axis_info[0].unit_name.lower().startswith("us survey foot")
 
 
 def _encoded_dtm(path, kind, z_up):

@@ -1040,7 +1040,9 @@ def cmd_map(a) -> int:
             lines.append(f"{s.rank:>4} {s.x:>14.2f} {s.y:>14.2f} {s.cost:>7.4f} {s.slope_deg:>9.2f} "
                          f"{s.roughness_m:>8.3f} {s.distance_rock_m:>8.1f} {s.distance_slant_m:>8.1f}"
                          + (f"{s.p_safe:>8.4f}" if hook else ""))
-    lines.append(f"sites: {os.path.join(res.out_dir, 'sites.geojson')} (and sites.csv, quicklook.png)")
+    vec = [f for f in res.files if f.startswith("sites.") and f.endswith((".gpkg", ".geojson"))]
+    lines.append(f"sites: {os.path.join(res.out_dir, (vec or ['sites.csv'])[0])} (and "
+                 + ", ".join(vec[1:] + ["sites.csv", "quicklook.png"]) + ")")
     _emit("\n".join(lines))
     return EXIT_OK if res.sites else EXIT_NO_SAFE_SITE
 

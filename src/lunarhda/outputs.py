@@ -1,10 +1,12 @@
 """The result set of a designation, as files (what ``lunarhda designate`` writes).
 
 ``write_outputs(result, out)`` stages everything and swaps it into ``out`` as one set
-(``io.OutputDir``): the maps as GeoTIFF (``MAPS``, and ``PSAFE_MAPS`` when P(safe) was
-computed) in the input's CRS and units with band
-descriptions and units, ``result.json``, ``target.geojson``, and the figures (PNG, needs
-the ``plot`` extra). The file names are fixed: other tools read them.
+(``io.OutputDir``): the maps as Cloud-Optimised GeoTIFFs (``MAPS``, and ``PSAFE_MAPS`` when
+P(safe) was computed; ``io.write_cogs``, the writer of ``lunarhda map`` too) in the input's
+CRS and units with band descriptions and units, NaN where nothing is known,
+``result.json``, the target, footprint and safe zone as ``target.gpkg`` (native CRS) and,
+for an Earth CRS, ``target.geojson`` (RFC 7946, WGS 84; ``io.geojson``), and the figures
+(PNG, needs the ``plot`` extra). The file names are fixed: other tools read them.
 """
 from __future__ import annotations
 
@@ -12,30 +14,31 @@ import numpy as np
 
 from .io import OutputDir, write_geotiff, write_json, write_npy
 from .io.errors import MissingExtraError
-from .io.geojson import target_geojson
-from .io.writers import write_text
+from .io.geojson import target_features, write_vectors
+from .io.geotiff import UNIT_1, UNIT_DEG, UNIT_M
 
 __all__ = ["MAPS", "PSAFE_MAPS", "write_maps", "write_outputs"]
 
 #: file -> (attribute path on HdaResult, band description, units)
 MAPS = {
-    "dem.tif": ("dem.z_m", "uniform DEM elevation (thesis eq. 4)", "metre"),
-    "smooth_planes.tif": ("planes.z_smooth_m", "smooth-plane elevation at the cell (eq. 11)", "metre"),
-    "slope_deg.tif": ("planes.slope_deg", "smooth-plane slope (eq. 12)", "degree"),
-    "roughness_m.tif": ("planes.roughness_m", "roughness |Z - Zs| (eq. 13)", "metre"),
-    "cost_terrain.tif": ("maps.terrain", "terrain cost (eq. 14)", "1"),
-    "cost_dtnr.tif": ("maps.dtnr", "distance-to-nearest-rock cost (eq. 15)", "1"),
-    "cost_dtns.tif": ("maps.dtns", "distance-to-nearest-slant cost (eq. 15)", "1"),
-    "cost_integrated.tif": ("maps.integrated", "integrated cost (eq. 18)", "1"),
+    "dem.tif": ("dem.z_m", "uniform DEM elevation (thesis eq. 4)", UNIT_M),
+    "smooth_planes.tif": ("planes.z_smooth_m", "smooth-plane elevation at the cell (eq. 11)", UNIT_M),
+    "slope_deg.tif": ("planes.slope_deg", "smooth-plane slope (eq. 12)", UNIT_DEG),
+    "roughness_m.tif": ("planes.roughness_m", "roughness |Z - Zs| (eq. 13)", UNIT_M),
+    "cost_terrain.tif": ("maps.terrain", "terrain cost (eq. 14)", UNIT_1),
+    "cost_dtnr.tif": ("maps.dtnr", "distance-to-nearest-rock cost (eq. 15)", UNIT_1),
+    "cost_dtns.tif": ("maps.dtns", "distance-to-nearest-slant cost (eq. 15)", UNIT_1),
+    "cost_integrated.tif": ("maps.integrated", "integrated cost (eq. 18)", UNIT_1),
 }
 
 #: maps written when the result has them (P(safe) was computed: ``HdaResult.safety``)
 PSAFE_MAPS = {
     "p_safe.tif": ("p_safe", "P(safe): lander x footprint rule x unresolved rocks, best orientation "
-                             "(0 where unknown)", "1"),
+                             "(nodata where the lander's footprint is unknown or leaves the map)", UNIT_1),
     "p_unresolved.tif": ("assessment.unresolved.p", "P(no rock the sampling leaves unresolved breaks the "
-                                                    "lander or the footprint rule)", "1"),
-    "height_sigma.tif": ("height_sigma_m", "per-node height sigma of the DEM (nodata where unknown)", "metre"),
+                                                    "lander or the footprint rule) (nodata where not "
+                                                    "evaluated)", UNIT_1),
+    "height_sigma.tif": ("height_sigma_m", "per-node height sigma of the DEM (nodata where unknown)", UNIT_M),
 }
 
 
@@ -45,8 +48,28 @@ def _get(obj, dotted: str):
     return obj
 
 
+def _unknown(res, attr: str):
+    """Cells of a P(safe) map where nothing was evaluated (written as NaN, not 0), or None.
+
+    ``p_safe``: the lander's body is not inside the map and known (``LanderSafety.evaluated``);
+    ``p_unresolved``: besides those, the cells below ``safety.P_FLOOR``, which the
+    unresolved-rock factor skips (their P(safe) is known: 0)."""
+    from .safety import P_FLOOR
+
+    lander = res.assessment.lander if res.assessment is not None else res.safety
+    evaluated = np.asarray(lander.evaluated, bool)
+    if attr == "p_safe":
+        return ~evaluated
+    if attr == "assessment.unresolved.p":
+        return ~(evaluated & (res.assessment.p_geometry >= P_FLOOR))
+    return None
+
+
 def write_maps(stage: OutputDir, res) -> list[str]:
-    """Write every map of ``MAPS`` into the stage; returns the file names."""
+    """Write every map of ``MAPS`` into the stage; returns the file names.
+
+    NaN is nodata in every map: an unknown cell of P(safe) is NaN, never 0 (0 reads as
+    "certainly unsafe")."""
     for name, (attr, desc, units) in MAPS.items():
         write_geotiff(stage.file(name), res.dem, _get(res, attr), description=desc, units=units)
     names = list(MAPS)
@@ -56,6 +79,9 @@ def write_maps(stage: OutputDir, res) -> list[str]:
         value = _get(res, attr)
         if value is not None:
             value = np.where(np.isfinite(value), value, np.nan)   # an unknown sigma is nodata
+            unknown = _unknown(res, attr)
+            if unknown is not None:
+                value[unknown] = np.nan
             write_geotiff(stage.file(name), res.dem, value, description=desc, units=units)
             names.append(name)
     return names
@@ -108,11 +134,16 @@ def write_outputs(res, out: str, *, figures: bool = True, inputs=(), command: st
             if name.endswith(".npy"):
                 write_npy(stage.file(name), value)
             else:
-                write_geotiff(stage.file(name), value, description="reference DEM (the truth)", units="metre")
+                write_geotiff(stage.file(name), value, description="reference DEM (the truth)", units=UNIT_M)
             files.append(name)
-        gj = target_geojson(res, safe_zone=safe_zone)
-        write_text(stage.file("target.geojson"), _dumps(gj))
-        files.append("target.geojson")
+        d = res.designation
+        names, warns = write_vectors(
+            stage.path, "target", target_features(res, safe_zone=safe_zone), res.dem.crs,
+            local_frame="lunarhda level frame (m)" if res.level is not None else "local frame of the input (m)",
+            name="lunarhda target", properties={"status": d.status, "strategy": d.strategy})
+        files += names
+        if warns:
+            record["warnings"] = list(record.get("warnings", [])) + warns
         if figures:
             try:
                 from .plotting import save_figures
@@ -126,10 +157,3 @@ def write_outputs(res, out: str, *, figures: bool = True, inputs=(), command: st
         write_json(stage.file("result.json"), record)
     return record["files"], record
 
-
-def _dumps(obj) -> str:
-    import json
-
-    from .io import json_default
-
-    return json.dumps(obj, indent=2, allow_nan=False, default=json_default) + "\n"

@@ -52,9 +52,10 @@ stopped and computes no tile twice):
 4. **write** and 5. **sites**, at once: one task per raster, heaviest first (each reads
    only the parts it needs), and the sites task as soon as the integrated cost's is done:
 
-   - per raster, a tiled GeoTIFF written window by window (uncompressed, beside the
-     target), averaged (or, for classes, nearest) overviews, then one copy into a
-     Cloud-Optimised GeoTIFF (GDAL's COG driver) through ``io.atomic_output``; the
+   - per raster, ``io.write_cogs`` (the writer of ``designate`` too): a tiled GeoTIFF
+     written window by window (uncompressed, beside the parts), averaged (or, for
+     classes, nearest) overviews, then one copy into a Cloud-Optimised GeoTIFF (GDAL's
+     COG driver, ZSTD with a predictor) through ``io.atomic_output``; the
      integrated cost's task also keeps each tile's best eligible cells (cost, then
      row-major order, as ``designate`` breaks ties) and the quick-look sample;
    - sites: exact greedy non-maximum suppression over the whole region: eligible cells
@@ -63,7 +64,8 @@ stopped and computes no tile twice):
      is extended from its parts when used up), so the answer is the one the whole map's
      sorted list would give. Each site's slope, roughness and height come from a small
      fit around it (the same ``MapFrame`` fit, hence the map's bits); its distances from
-     pass 2. Written as ``sites.geojson`` (footprint polygons in the input CRS),
+     pass 2. Written as ``sites.gpkg`` (footprint polygons in the input CRS), for an
+     Earth CRS ``sites.geojson`` (the same in WGS 84, RFC 7946; ``io.geojson``),
      ``sites.csv`` and ``quicklook.png``.
 
    ``regionmap.json`` records everything at the end. The final files are written into
@@ -113,12 +115,12 @@ from .core import distance as _dist
 from .designation import eligible_mask
 from .hazards import (distance_cost, get_strategy, hazard_classes, integrated_cost,
                       terrain_cost, weights_from_totals)
-from .io import (InputError, atomic_output, check_file, flush_behind, nan_to_none, write_json,
+from .io import (InputError, atomic_output, check_file, nan_to_none, write_json,
                  write_text)
 from .io.errors import DiskFullError, file_sha256
 from .io.fills import declared_nodata_mask
 from .io.writers import OutLock, check_writable, disk_full
-from .io.geotiff import heights_m, resolve_z_unit
+from .io.geotiff import COMPRESSIONS, UNIT_1, UNIT_DEG, UNIT_M, RasterBand, heights_m, resolve_z_unit, write_cogs
 from .margins import MarginPolicy
 from .pipeline import HdaConfig, check_lander_fits
 from .planes import MapFrame, PlaneFitConfig, fit_planes, frame_window, midrange_m, tile_margin
@@ -129,31 +131,30 @@ __all__ = ["RegionMapConfig", "RegionMapResult", "Site", "SiteProbability", "map
 
 #: output rasters: name -> (dtype kind, description, unit, overview resampling)
 OUTPUTS = {
-    "slope_deg": ("float", "slope of the smooth plane (eq. 12), degrees", "deg", "average"),
-    "roughness_m": ("float", "roughness |Z - Z_s| (eq. 13), metres", "m", "average"),
+    "slope_deg": ("float", "slope of the smooth plane (eq. 12), degrees", UNIT_DEG, "average"),
+    "roughness_m": ("float", "roughness |Z - Z_s| (eq. 13), metres", UNIT_M, "average"),
     "rocks": ("class", "rock (roughness above R_THR) = 1, clear = 0; unknown = 255 (nodata), "
                        "counted as a rock", "", "nearest"),
     "slants": ("class", "slant (slope above A_THR) = 1, clear = 0; unknown = 255 (nodata), "
                         "counted as a slant", "", "nearest"),
     "eligible": ("mask", "eligible landing cell = 1 (fitted, no rock or slant, the whole "
                          "footprint known and inside the map)", "", "nearest"),
-    "cost_terrain": ("float", "terrain cost (eq. 14), 0..1", "", "average"),
+    "cost_terrain": ("float", "terrain cost (eq. 14), 0..1", UNIT_1, "average"),
     "distance_rock_m": ("float", "distance to the nearest rock (eq. 15), metres; the map "
-                                 "border counts as a rock", "m", "average"),
+                                 "border counts as a rock", UNIT_M, "average"),
     "distance_slant_m": ("float", "distance to the nearest slant (eq. 15), metres; the map "
-                                  "border counts as a slant", "m", "average"),
-    "cost_dtnr": ("float", "distance-to-nearest-rock cost, 0..1", "", "average"),
-    "cost_dtns": ("float", "distance-to-nearest-slant cost, 0..1", "", "average"),
-    "cost_integrated": ("float", "integrated cost (eq. 18)", "", "average"),
+                                  "border counts as a slant", UNIT_M, "average"),
+    "cost_dtnr": ("float", "distance-to-nearest-rock cost, 0..1", UNIT_1, "average"),
+    "cost_dtns": ("float", "distance-to-nearest-slant cost, 0..1", UNIT_1, "average"),
+    "cost_integrated": ("float", "integrated cost (eq. 18)", UNIT_1, "average"),
 }
 
-#: columns of ``sites.csv`` (and properties of ``sites.geojson``)
+#: columns of ``sites.csv`` (and properties of ``sites.gpkg`` / ``sites.geojson``)
 SITE_COLUMNS = ("rank", "x", "y", "lon_deg", "lat_deg", "pixel_row", "pixel_col", "z_m",
                 "cost", "slope_deg", "roughness_m", "distance_rock_m", "distance_slant_m",
                 "p_safe")
 
 _DTYPES = ("float32", "float64")
-_COMPRESS = ("auto", "zstd", "deflate", "lzw", "none")
 _CLASS_NODATA = 255
 # share of the run each pass takes (16 384^2, 2 workers; for the overall ETA only)
 _PHASE_WEIGHTS = {"scan": 0.04, "planes": 0.48, "distance": 0.12, "reduce": 0.01,
@@ -193,14 +194,12 @@ class RegionMapConfig:
     dtype : {"float32", "float64"}
         Sample type of the float rasters (the computation is float64 either way).
     compress : {"auto", "zstd", "deflate", "lzw", "none"}
-        Lossless compression of the rasters. ``"auto"``: ZSTD for the class and mask
-        rasters (50-100x smaller), none for the float maps, whose low mantissa bits are
-        noise: an earlier measurement (its DTM not recorded) had ZSTD save 10-15 % of
-        their size at 3-5x the write time (with GDAL's floating-point predictor, about
-        30 % at 10x). On the smooth
-        synthetic 8192^2 DTM (2026-12-18) ``"zstd"`` halved all 11 rasters (2.88 ->
-        1.46 GB) for 20 % more write time with one worker and none with two, where the
-        disk binds: worth it for big maps on a slow disk.
+        Lossless compression of the rasters (``io.write_cogs``, the writer of ``designate``
+        too). ``"auto"``: ZSTD level 1 with GDAL's predictor (floating point for the float
+        maps) for every raster. Measured on a 2048^2 synthetic DTM (2026-12-22,
+        ``benchmarks/bench_cog.py``, one process): the 11 rasters take 0.48 of their
+        uncompressed size (211 -> 100 MB) for 1.44x the writer's time and 1.25x the
+        write pass's (DEFLATE: the same size at 2.2x the writer's time).
     band : int or None
         Band of a multi-band DTM (one with several bands is refused without it, as by
         ``io.read_dem``: its first band is rarely the elevation).
@@ -245,7 +244,7 @@ class RegionMapConfig:
             positive("min_separation_m", self.min_separation_m)
         positive_int("seed", self.seed, 0)
         one_of("dtype", self.dtype, _DTYPES)
-        one_of("compress", self.compress, _COMPRESS)
+        one_of("compress", self.compress, COMPRESSIONS)
         if self.band is not None:
             positive_int("band", self.band, 1)
         if self.z_unit is not None:
@@ -850,86 +849,43 @@ def _tile_maps(ctx: _Context, gl: _Globals, i: int, j: int, names) -> dict:
     return out
 
 
-def _overview_factors(rows: int, cols: int) -> list[int]:
-    """Overview levels 2, 4, 8, ... down to about 128 cells on the long side."""
-    f, out = 2, []
-    while max(rows, cols) / f >= 128 and f <= 2 ** 16:
-        out.append(f)
-        f *= 2
-    return out
-
-
 def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
     """Write output rasters as COGs from one pass over the tiles (and, with the
-    integrated cost, the site candidates and its quick-look sample).
-
-    Each raster: a tiled, uncompressed GeoTIFF beside the target, written window by
-    window, with overviews, copied into a COG through ``atomic_output``.
-    """
-    import rasterio
-    from rasterio.enums import Resampling
-    from rasterio.shutil import copy as rio_copy
+    integrated cost, the site candidates and its quick-look sample): ``io.write_cogs``,
+    the one raster writer, staging beside the parts."""
     from rasterio.transform import Affine
 
     g = ctx.grid
-    stats = {}
-    dst = {}
+    stats = {n: {"min": math.inf, "max": -math.inf} for n in names}
     cands = {} if "cost_integrated" in names else None
+    paths = {os.path.join(ctx.out_dir, f"{n}.tif"): n for n in names}
+    bands = {}
+    for path, name in paths.items():
+        kind, desc, unit, resampling = OUTPUTS[name]
+        bands[path] = RasterBand(desc, unit, ctx.config.dtype if kind == "float" else "uint8",
+                                 _CLASS_NODATA if kind == "class" else None, resampling,
+                                 (("lunarhda_map", name), ("lunarhda_strategy", ctx.config.hda.strategy)))
+
+    def blocks():
+        for i, j in g.tiles():
+            r0, r1, c0, c1 = g.bounds(i, j)
+            vals = _tile_maps(ctx, gl, i, j, names)
+            for name, v in vals.items():
+                if OUTPUTS[name][0] == "float" and np.isfinite(v).any():
+                    stats[name]["min"] = min(stats[name]["min"], float(np.nanmin(v)))
+                    stats[name]["max"] = max(stats[name]["max"], float(np.nanmax(v)))
+            yield g.window(r0, r1, c0, c1), {path: g.to_raster(vals[name]) for path, name in paths.items()}
+            if cands is not None:
+                v = vals["cost_integrated"]
+                cands[(i, j)] = _tile_candidates(ctx, i, j, v, 0)
+                cands[("preview", i, j)] = v[np.ix_(_preview_index(r0, r1, ctx.preview_step) - r0,
+                                                    _preview_index(c0, c1, ctx.preview_step) - c0)]
+
     with _env(ctx):
-        try:
-            for name in names:
-                kind = OUTPUTS[name][0]
-                dst[name] = rasterio.open(
-                    os.path.join(ctx.parts, f".{name}.staging.tif"), "w", driver="GTiff",
-                    height=g.rows, width=g.cols, count=1,
-                    dtype=ctx.config.dtype if kind == "float" else "uint8", crs=g.crs_wkt,
-                    transform=Affine(*g.transform),
-                    nodata=float("nan") if kind == "float" else (_CLASS_NODATA if kind == "class" else None),
-                    tiled=True, blockxsize=512, blockysize=512, bigtiff="if_safer")
-                stats[name] = {"min": math.inf, "max": -math.inf}
-            for i, j in g.tiles():
-                r0, r1, c0, c1 = g.bounds(i, j)
-                vals = _tile_maps(ctx, gl, i, j, names)
-                for name, v in vals.items():
-                    if OUTPUTS[name][0] == "float" and np.isfinite(v).any():
-                        stats[name]["min"] = min(stats[name]["min"], float(np.nanmin(v)))
-                        stats[name]["max"] = max(stats[name]["max"], float(np.nanmax(v)))
-                    dst[name].write(g.to_raster(np.asarray(v, dtype=dst[name].dtypes[0])), 1,
-                                    window=g.window(r0, r1, c0, c1))
-                if cands is not None:
-                    v = vals["cost_integrated"]
-                    cands[(i, j)] = _tile_candidates(ctx, i, j, v, 0)
-                    cands[("preview", i, j)] = v[np.ix_(_preview_index(r0, r1, ctx.preview_step) - r0,
-                                                        _preview_index(c0, c1, ctx.preview_step) - c0)]
-            for name in names:
-                kind, desc, unit, resampling = OUTPUTS[name]
-                d = dst[name]
-                d.set_band_description(1, desc)
-                if unit:
-                    d.units = (unit,)
-                d.update_tags(lunarhda_map=name, lunarhda_strategy=ctx.config.hda.strategy)
-                factors = _overview_factors(g.rows, g.cols)
-                if factors:
-                    d.build_overviews(factors, getattr(Resampling, resampling))
-                    d.update_tags(ns="rio_overview", resampling=resampling)
-                d.close()
-        finally:
-            for d in dst.values():
-                d.close()
+        write_cogs(bands, (g.rows, g.cols), g.crs_wkt, Affine(*g.transform), blocks(),
+                   compress=ctx.config.compress, staging_dir=ctx.parts)
         if cands is not None:
             _save_candidates(ctx, cands)
-        for name in names:
-            comp = ctx.config.compress
-            if comp == "auto":
-                comp = "none" if OUTPUTS[name][0] == "float" else "zstd"
-            opts = {"compress": comp.upper()}
-            if comp in ("zstd", "deflate"):
-                opts["level"] = 1
-            staging = os.path.join(ctx.parts, f".{name}.staging.tif")
-            # the COG is not read again: its pages go to disk as they are written
-            with atomic_output(os.path.join(ctx.out_dir, f"{name}.tif")) as tmp, flush_behind(tmp):
-                rio_copy(staging, tmp, driver="COG", blocksize=512, bigtiff="IF_SAFER", **opts)
-            os.remove(staging)
     return {n: {k: (v if math.isfinite(v) else None) for k, v in st.items()}
             for n, st in stats.items()}
 
@@ -1064,9 +1020,12 @@ def _describe_sites(ctx: _Context, ranked, site_probability) -> list[Site]:
     return out
 
 
-def _write_sites(ctx: _Context, sites: list[Site], out_dir: str):
-    """``sites.geojson`` (footprints in the input's CRS and units) and ``sites.csv``."""
-    from .io.geojson import crs_members, footprint_ring
+def _write_sites(ctx: _Context, sites: list[Site], out_dir: str) -> tuple[list[str], list[str]]:
+    """``sites.gpkg`` (footprints in the input's CRS and units), ``sites.geojson`` (the same
+    in WGS 84, for an Earth CRS: ``io.geojson.write_vectors``) and ``sites.csv``.
+
+    Returns the vector files written and the warnings (no pyogrio: no GeoPackage)."""
+    from .io.geojson import footprint_ring, write_vectors
 
     fp = ctx.config.hda.footprint
     half = fp.radius_m / ctx.grid.unit_m
@@ -1074,19 +1033,16 @@ def _write_sites(ctx: _Context, sites: list[Site], out_dir: str):
               "geometry": {"type": "Polygon",
                            "coordinates": [footprint_ring(s.x, s.y, half, fp.shape)]},
               "properties": nan_to_none(s.to_record())} for s in sites]
-    doc = {"type": "FeatureCollection", "name": "lunarhda landing sites", "features": feats}
-    if ctx.grid.crs_wkt is not None:
-        doc.update(crs_members(ctx.grid.crs_wkt))
-    else:
-        doc["crs"] = None
-        doc["frame"] = "the DTM's own coordinates (no CRS), metres"
-    write_json(os.path.join(out_dir, "sites.geojson"), doc)
+    files, warns = write_vectors(out_dir, "sites", feats, ctx.grid.crs_wkt,
+                                 local_frame="the DTM's own coordinates (no CRS), metres",
+                                 name="lunarhda landing sites")
     lines = [",".join(SITE_COLUMNS)]
     for s in sites:
         rec = s.to_record()
         lines.append(",".join("" if rec[k] is None else (f"{rec[k]:.10g}" if isinstance(rec[k], float)
                                                          else str(rec[k])) for k in SITE_COLUMNS))
     write_text(os.path.join(out_dir, "sites.csv"), "\n".join(lines) + "\n")
+    return files, warns
 
 
 def _quicklook(ctx: _Context, sites: list[Site], out_dir: str, title: str):
@@ -1117,15 +1073,16 @@ def _quicklook(ctx: _Context, sites: list[Site], out_dir: str, title: str):
 
 def _sites_task(ctx: _Context, gl: _Globals, site_probability, name: str) -> dict:
     """Pass 5 as one task (it runs beside the raster writes): rank, describe, write
-    ``sites.geojson``, ``sites.csv`` and ``quicklook.png``."""
+    ``sites.gpkg`` (and, for an Earth CRS, ``sites.geojson``), ``sites.csv`` and
+    ``quicklook.png``."""
     t0 = time.perf_counter()
     with _env(ctx):
         ranked = _rank_sites(ctx, gl)
     sites = _describe_sites(ctx, ranked, site_probability)
-    _write_sites(ctx, sites, ctx.out_dir)
+    vectors, warns = _write_sites(ctx, sites, ctx.out_dir)
     head = (f"{len(sites)} sites, best cost {sites[0].cost:.3f}" if sites else "NO SAFE SITE")
     _quicklook(ctx, sites, ctx.out_dir, f"{name}: {head}")
-    return {"sites": sites, "task_s": time.perf_counter() - t0}
+    return {"sites": sites, "vectors": vectors, "warnings": warns, "task_s": time.perf_counter() - t0}
 
 
 # --------------------------------------------------------------------------- execution
@@ -1610,7 +1567,8 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         DTM raster (GeoTIFF / COG, or anything GDAL reads): square pixels in metres, a
         projected CRS (or none), nodata = unknown.
     out_dir : str
-        Receives the COGs of ``OUTPUTS``, ``sites.geojson``, ``sites.csv``,
+        Receives the COGs of ``OUTPUTS``, ``sites.gpkg`` (and ``sites.geojson`` for an
+        Earth CRS), ``sites.csv``,
         ``quicklook.png`` and ``regionmap.json``; intermediates in ``out_dir/parts``
         (removed at the end unless ``config.keep_parts``). Must not exist (missing
         folders above it are made), be empty, or hold a region map (with ``resume``).
@@ -1891,12 +1849,14 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
     jobs += [(n, _write_task, (ctx_f, gl_f, (n,)), None) for n in todo if n != "cost_integrated"]
     runner.run_jobs(jobs, done)
     sites = got["sites"]
+    for w in got["warnings"]:
+        sys.stderr.write(f"lunarhda map: warning: {w}\n")
     status = "ok" if sites else "no_safe_site"
     timings["write"] = time.perf_counter() - t0
     timings["sites"] = got["task_s"]
 
-    files = tuple([f"{n}.tif" for n in OUTPUTS] + ["sites.geojson", "sites.csv", "quicklook.png",
-                                                    "regionmap.json"])
+    files = tuple([f"{n}.tif" for n in OUTPUTS] + got["vectors"] + ["sites.csv", "quicklook.png",
+                                                                     "regionmap.json"])
     pc = config.hda.planes
     rec = dict(record)
     rec.update({
@@ -1907,7 +1867,7 @@ def _run(path, out_dir, config, grid, record, runner, progress, site_probability
                  "footprint_half_width_cells": ctx.hw},
         "z_ref_m": ctx.z_ref_m, "n_known_cells": n_known, "counts": counts,
         "weights": weights, "map_cost": totals, "d_max_m": {"rock": d_max_r, "slant": d_max_s},
-        "sites": [nan_to_none(s.to_record()) for s in sites],
+        "sites": [nan_to_none(s.to_record()) for s in sites], "warnings": list(got["warnings"]),
         "raster_stats": {n: stats[n] for n in OUTPUTS if n in stats}, "files": list(files),
         "tiles_computed": computed, "tiles_reused": len(tiles) - computed,
         # the planes tasks' own times (whoever computed them): throughput without

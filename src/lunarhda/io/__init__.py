@@ -7,8 +7,9 @@ wrong, before anything large is allocated. Formats and their options: ``FORMATS`
 
 Writing: every file goes through ``atomic_output`` (or the writers built on it); a
 command's result set goes through ``OutputDir`` (staged, then swapped in whole);
-``write_result_set`` writes what ``lunarhda designate`` writes (GeoTIFF maps with band
-descriptions and units in the input's CRS, ``result.json``, ``target.geojson``).
+every raster goes through ``write_cogs`` (Cloud-Optimised GeoTIFF, compressed with a
+predictor, overviews, band descriptions and units, in the input's CRS); vectors through
+``geojson.write_vectors`` (GeoPackage in the native CRS, RFC 7946 GeoJSON for the Earth).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ use_rasterio_proj_data()   # before GDAL opens a file: no "Cannot find proj.db" 
 from ..terrain import Dem
 from .crs import CrsInfo, crs_info
 from .errors import InputError, MissingExtraError, ResourceError, check_file, require
-from .geotiff import write_geotiff
+from .geotiff import RasterBand, write_cogs, write_geotiff
 from .pointcloud import FRAMES, PointCloud
 from .registry import FORMATS, Format, format_for, read
 from .writers import (OutputDir, atomic_output, flush_behind, json_default, nan_to_none, write_json,
@@ -28,7 +29,7 @@ from .writers import (OutputDir, atomic_output, flush_behind, json_default, nan_
 __all__ = ["read", "read_points", "read_dem", "FORMATS", "Format", "format_for", "PointCloud", "FRAMES",
            "CrsInfo", "crs_info", "InputError", "ResourceError", "MissingExtraError", "require",
            "check_file", "atomic_output", "flush_behind", "write_text", "write_json", "write_npy",
-           "write_geotiff", "json_default", "nan_to_none", "OutputDir"]
+           "write_geotiff", "write_cogs", "RasterBand", "json_default", "nan_to_none", "OutputDir"]
 
 
 def read_points(path, **options) -> PointCloud:

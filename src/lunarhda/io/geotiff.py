@@ -14,8 +14,10 @@ wrong answer.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,9 +26,10 @@ from .crs import crs_info
 from .errors import InputError, ResourceError
 from .fills import check_fills, declared_nodata_mask
 from .points import read_npy_array
-from .writers import atomic_output
+from .writers import atomic_output, flush_behind
 
-__all__ = ["read_dem_file", "write_geotiff", "Z_UNITS", "z_unit_factor", "resolve_z_unit",
+__all__ = ["read_dem_file", "write_geotiff", "write_cogs", "RasterBand", "cog_options", "overview_factors",
+           "dem_transform", "UNIT_M", "UNIT_DEG", "UNIT_1", "COMPRESSIONS", "Z_UNITS", "z_unit_factor", "resolve_z_unit",
            "heights_m", "assumed_z_unit_note", "check_declared_z_unit"]
 
 #: band unit strings we understand, metres per unit
@@ -311,33 +314,214 @@ def _same_crs(a: str, b: str) -> bool:
     return pyproj.CRS.from_wkt(a).equals(pyproj.CRS.from_wkt(b), ignore_axis_order=True)
 
 
-def write_geotiff(path, dem: Dem, values: np.ndarray | None = None, *, dtype="float32",
-                  description: str | None = None, units: str | None = None):
-    """Write a (rows, cols) map on ``dem``'s grid as a single-band GeoTIFF (NaN = nodata).
+#: band unit strings of every raster lunarhda writes (``designate`` and ``map`` alike)
+UNIT_M = "m"
+UNIT_DEG = "deg"
+UNIT_1 = "1"            # dimensionless (costs, probabilities)
 
-    The raster is north-up, in ``dem``'s CRS and its units (coordinates converted back by
-    ``dem.crs_unit_m``), deflate-compressed, with the band's description and unit set
-    (GDAL metadata: QGIS and ``rasterio`` show them). Written atomically.
+#: COG block side, and the least side (cells) an overview keeps
+COG_BLOCK = 512
+_OVERVIEW_MIN = 128
+#: the compressions ``write_cogs`` takes (``"auto"``: ZSTD)
+COMPRESSIONS = ("auto", "zstd", "deflate", "lzw", "none")
+
+
+@dataclass(frozen=True)
+class RasterBand:
+    """What one output raster is: its band's metadata and sample type.
+
+    Parameters
+    ----------
+    description : str
+        The band description (GDAL; QGIS and ``rasterio`` show it).
+    unit : str
+        The band's unit (``UNIT_M``, ``UNIT_DEG``, ``UNIT_1``; "" for a class or mask raster).
+    dtype : str
+        Sample type (``"float32"``, ``"float64"``, ``"uint8"``).
+    nodata : float or None
+        Nodata value; default NaN for a float raster, none for an integer one.
+    resampling : str
+        Overview resampling (``rasterio.enums.Resampling`` name: ``"average"`` for
+        measurements, ``"nearest"`` for classes).
+    tags : tuple of (str, str)
+        Dataset metadata items.
     """
+
+    description: str
+    unit: str = ""
+    dtype: str = "float32"
+    nodata: float | None = None
+    resampling: str = "average"
+    tags: tuple = ()
+
+    def __post_init__(self):
+        if np.dtype(self.dtype).kind not in "fui":
+            raise ValueError(f"dtype must be numeric, got {self.dtype!r}")
+
+    @property
+    def nodata_value(self):
+        if self.nodata is not None:
+            return float(self.nodata)
+        return float("nan") if np.dtype(self.dtype).kind == "f" else None
+
+
+def overview_factors(rows: int, cols: int) -> list[int]:
+    """Overview levels 2, 4, 8, ... down to about 128 cells on the long side."""
+    f, out = 2, []
+    while max(rows, cols) / f >= _OVERVIEW_MIN and f <= 2 ** 16:
+        out.append(f)
+        f *= 2
+    return out
+
+
+def cog_options(dtype, compress: str = "auto") -> dict:
+    """The COG driver's creation options for a raster of ``dtype``.
+
+    ``"auto"`` is ZSTD at level 1 with GDAL's predictor (floating point for a float
+    raster, horizontal differencing for an integer one): lossless; see
+    ``benchmarks/bench_cog.py`` for its size and time against the alternatives.
+    """
+    if compress not in COMPRESSIONS:
+        raise ValueError(f"compress must be one of {', '.join(COMPRESSIONS)}, got {compress!r}")
+    comp = "zstd" if compress == "auto" else compress
+    opts = {"blocksize": COG_BLOCK, "bigtiff": "IF_SAFER", "compress": comp.upper()}
+    if comp in ("zstd", "deflate"):
+        opts["level"] = 1
+    if comp != "none":
+        opts["predictor"] = "FLOATING_POINT" if np.dtype(dtype).kind == "f" else "STANDARD"
+    return opts
+
+
+def write_cogs(bands: dict, shape: tuple, crs, transform, blocks, *, compress: str = "auto",
+               staging_dir=None) -> None:
+    """The one raster writer: Cloud-Optimised GeoTIFFs, filled block by block, written atomically.
+
+    Each raster is first written into a tiled, uncompressed staging GeoTIFF (in
+    ``staging_dir``, or in GDAL's memory when None) window by window, with its band
+    description, unit, tags and overviews (``overview_factors``: average or nearest
+    resampling, ``RasterBand.resampling``), then copied by GDAL's COG driver through
+    ``atomic_output`` (compressed with a predictor, ``cog_options``), its pages handed to
+    the disk as they are written (``flush_behind``). ``designate`` writes each map with one
+    block, ``map`` several rasters from one pass over its tiles.
+
+    Parameters
+    ----------
+    bands : dict
+        Output path -> ``RasterBand``.
+    shape : (rows, cols)
+    crs : CRS-like or None
+        The rasters' CRS (WKT, rasterio or pyproj CRS), None for a local frame.
+    transform : affine.Affine
+        North-up geotransform of pixel corners, in the CRS's units.
+    blocks : iterable of (window, dict)
+        ``((row_off, col_off, height, width) or rasterio Window, {path: array})`` in the
+        raster's (north-up) orientation; together they must cover every raster.
+    compress : str
+        ``COMPRESSIONS``.
+    staging_dir : str or None
+        Where the staging files go (a big raster's do not fit in memory).
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> from rasterio.transform import from_origin
+    >>> p = os.path.join(tempfile.mkdtemp(), "a.tif")
+    >>> write_cogs({p: RasterBand("example", UNIT_M)}, (4, 4), "EPSG:32615",
+    ...            from_origin(0, 4, 1, 1), [((0, 0, 4, 4), {p: np.zeros((4, 4))})])
+    """
+    import uuid
+
     import rasterio
+    from rasterio.enums import Resampling
+    from rasterio.shutil import copy as rio_copy
+    from rasterio.windows import Window
+
+    cog_options("float32", compress)              # a bad value before anything is written
+    rows, cols = (int(v) for v in shape)
+    token = uuid.uuid4().hex
+    staging = {}
+    for k, path in enumerate(bands):
+        name = f".{os.path.basename(path)}.{token}.staging.tif"
+        staging[path] = (os.path.join(os.fspath(staging_dir), name) if staging_dir is not None
+                         else f"/vsimem/lunarhda/{name}")
+    dst = {}
+    try:
+        for path, band in bands.items():
+            dst[path] = rasterio.open(staging[path], "w", driver="GTiff", height=rows, width=cols, count=1,
+                                      dtype=band.dtype, crs=crs, transform=transform,
+                                      nodata=band.nodata_value, tiled=True, blockxsize=COG_BLOCK,
+                                      blockysize=COG_BLOCK, bigtiff="if_safer")
+        for window, arrays in blocks:
+            if not isinstance(window, Window):
+                r0, c0, h, w = window
+                window = Window(c0, r0, w, h)
+            for path, values in arrays.items():
+                dst[path].write(np.asarray(values, dtype=bands[path].dtype), 1, window=window)
+        factors = overview_factors(rows, cols)
+        for path, band in bands.items():
+            d = dst[path]
+            d.set_band_description(1, band.description)
+            if band.unit:
+                d.units = (band.unit,)
+            if band.tags:
+                d.update_tags(**dict(band.tags))
+            if factors:
+                d.build_overviews(factors, getattr(Resampling, band.resampling))
+                d.update_tags(ns="rio_overview", resampling=band.resampling)
+            d.close()
+        for path, band in bands.items():
+            with atomic_output(path) as tmp, flush_behind(tmp):
+                rio_copy(staging[path], tmp, driver="COG", **cog_options(band.dtype, compress))
+            _remove(staging[path])
+    finally:
+        for d in dst.values():
+            d.close()
+        for s in staging.values():
+            _remove(s)
+
+
+def _remove(path: str):
+    if path.startswith("/vsimem/"):
+        from rasterio.shutil import delete
+        from rasterio.errors import RasterioIOError
+
+        with contextlib.suppress(RasterioIOError, OSError):
+            delete(path)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+
+
+def dem_transform(dem: Dem):
+    """The north-up geotransform (CRS units) of ``dem``'s grid."""
     from rasterio.transform import from_origin
 
-    arr = dem.z_m if values is None else np.asarray(values)
-    if arr.shape != dem.shape:
-        raise ValueError(f"values must have the DEM's shape {dem.shape}, got {arr.shape}")
     u = dem.crs_unit_m
     s = dem.cell_size_m / u
     x0, y0 = dem.origin_m[0] / u, dem.origin_m[1] / u
+    return from_origin(x0 - 0.5 * s, y0 + (dem.shape[0] - 0.5) * s, s, s)
+
+
+def write_geotiff(path, dem: Dem, values: np.ndarray | None = None, *, dtype="float32",
+                  description: str | None = None, units: str | None = None, compress: str = "auto"):
+    """Write a (rows, cols) map on ``dem``'s grid as a single-band COG (NaN = nodata).
+
+    The raster is north-up, in ``dem``'s CRS and its units (coordinates converted back by
+    ``dem.crs_unit_m``), with the band's description and unit set; ``write_cogs`` with
+    one block (the one raster writer: compression, overviews, atomic).
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> from lunarhda.terrain import Dem
+    >>> write_geotiff(os.path.join(tempfile.mkdtemp(), "dem.tif"),
+    ...               Dem(np.zeros((8, 8)), 1.0, (0.0, 0.0), "EPSG:32615"), units=UNIT_M)
+    """
+    arr = dem.z_m if values is None else np.asarray(values)
+    if arr.shape != dem.shape:
+        raise ValueError(f"values must have the DEM's shape {dem.shape}, got {arr.shape}")
+    kind = "uint8" if arr.dtype == bool else dtype
+    band = RasterBand(description or "", units or "", kind)
     rows, cols = dem.shape
-    transform = from_origin(x0 - 0.5 * s, y0 + (rows - 0.5) * s, s, s)
-    data = np.flipud(np.asarray(arr, dtype=dtype if arr.dtype != bool else "uint8"))
-    nodata = np.nan if data.dtype.kind == "f" else None
-    with atomic_output(path) as tmp:
-        with rasterio.open(tmp, "w", driver="GTiff", height=rows, width=cols, count=1,
-                           dtype=data.dtype, crs=dem.crs, transform=transform, nodata=nodata,
-                           compress="deflate") as dst:
-            dst.write(data, 1)
-            if description:
-                dst.set_band_description(1, description)
-            if units:
-                dst.units = (units,)
+    write_cogs({os.fspath(path): band}, dem.shape, dem.crs, dem_transform(dem),
+               [((0, 0, rows, cols), {os.fspath(path): np.flipud(arr)})], compress=compress)
