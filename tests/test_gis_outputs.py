@@ -132,7 +132,17 @@ def _check_raster(path):
     with rasterio.open(path) as src:
         assert src.block_shapes == [(512, 512)]
         assert _tiff_tag(path, 259) == 50000, path                  # ZSTD
-        assert _tiff_tag(path, 317) == (3 if src.dtypes[0].startswith("float") else 2), path
+        # GDAL's floating-point predictor where it pays (smooth fields), none on piecewise ones
+        name = os.path.basename(path)
+        pred = _tiff_tag(path, 317) or 1
+        if src.dtypes[0].startswith("float"):
+            assert pred in (1, 3), path
+            if any(k in name for k in ("slope", "roughness", "dem", "integrated")):
+                assert pred == 3, path
+            if any(k in name for k in ("distance", "dtnr", "dtns")):
+                assert pred == 1, path
+        else:
+            assert pred == 1, path
         if max(src.shape) >= 256:
             assert src.overviews(1), path
         if src.dtypes[0].startswith("float"):

@@ -170,7 +170,8 @@ def test_outputs_are_georeferenced_cloud_optimised_geotiffs(tmp_path):
             if kind == "float":
                 assert t.dtypes[0] == "float32" and np.isnan(t.nodata)
                 assert t.tags(ns="IMAGE_STRUCTURE")["COMPRESSION"] == "ZSTD"          # issue 24
-                assert t.tags(ns="IMAGE_STRUCTURE")["PREDICTOR"] == "3"
+                smooth = name in ("slope_deg", "roughness_m", "cost_terrain", "cost_integrated")
+                assert t.tags(ns="IMAGE_STRUCTURE").get("PREDICTOR") == ("3" if smooth else None)
             else:
                 assert t.dtypes[0] == "uint8"
                 assert t.tags(ns="IMAGE_STRUCTURE")["COMPRESSION"] == "ZSTD"

@@ -31,6 +31,10 @@ MAPS = {
     "cost_integrated.tif": ("maps.integrated", "integrated cost (eq. 18)", UNIT_1),
 }
 
+#: float maps compressed without GDAL's predictor (piecewise: half the size without it;
+#: ``io.RasterBand.predictor``)
+NO_PREDICTOR = ("cost_dtnr.tif", "cost_dtns.tif")
+
 #: maps written when the result has them (P(safe) was computed: ``HdaResult.safety``)
 PSAFE_MAPS = {
     "p_safe.tif": ("p_safe", "P(safe): lander x footprint rule x unresolved rocks, best orientation "
@@ -71,7 +75,8 @@ def write_maps(stage: OutputDir, res) -> list[str]:
     NaN is nodata in every map: an unknown cell of P(safe) is NaN, never 0 (0 reads as
     "certainly unsafe")."""
     for name, (attr, desc, units) in MAPS.items():
-        write_geotiff(stage.file(name), res.dem, _get(res, attr), description=desc, units=units)
+        write_geotiff(stage.file(name), res.dem, _get(res, attr), description=desc, units=units,
+                      predictor=name not in NO_PREDICTOR)
     names = list(MAPS)
     for name, (attr, desc, units) in PSAFE_MAPS.items():
         if res.safety is None or (attr.startswith("assessment.") and res.assessment is None):

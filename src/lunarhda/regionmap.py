@@ -149,6 +149,10 @@ OUTPUTS = {
     "cost_integrated": ("float", "integrated cost (eq. 18)", UNIT_1, "average"),
 }
 
+#: float rasters compressed without GDAL's predictor (piecewise fields: the distances and
+#: their costs are half the size without it; ``io.RasterBand.predictor``)
+_NO_PREDICTOR = ("distance_rock_m", "distance_slant_m", "cost_dtnr", "cost_dtns")
+
 #: columns of ``sites.csv`` (and properties of ``sites.gpkg`` / ``sites.geojson``)
 SITE_COLUMNS = ("rank", "x", "y", "lon_deg", "lat_deg", "pixel_row", "pixel_col", "z_m",
                 "cost", "slope_deg", "roughness_m", "distance_rock_m", "distance_slant_m",
@@ -197,9 +201,9 @@ class RegionMapConfig:
         Lossless compression of the rasters (``io.write_cogs``, the writer of ``designate``
         too). ``"auto"``: ZSTD level 1 with GDAL's predictor (floating point for the float
         maps) for every raster. Measured on a 2048^2 synthetic DTM (2026-12-22,
-        ``benchmarks/bench_cog.py``, one process): the 11 rasters take 0.48 of their
-        uncompressed size (211 -> 100 MB) for 1.44x the writer's time and 1.25x the
-        write pass's (DEFLATE: the same size at 2.2x the writer's time).
+        ``benchmarks/bench_cog.py``, one process) the 11 rasters take 0.40 of their
+        uncompressed size (211 -> 84 MB) for 1.44x the writer's time and 1.25x the write
+        pass's (the floating-point predictor only where it pays: ``_NO_PREDICTOR``).
     band : int or None
         Band of a multi-band DTM (one with several bands is refused without it, as by
         ``io.read_dem``: its first band is rarely the elevation).
@@ -864,7 +868,8 @@ def _write_task(ctx: _Context, gl: _Globals, names: tuple) -> dict:
         kind, desc, unit, resampling = OUTPUTS[name]
         bands[path] = RasterBand(desc, unit, ctx.config.dtype if kind == "float" else "uint8",
                                  _CLASS_NODATA if kind == "class" else None, resampling,
-                                 (("lunarhda_map", name), ("lunarhda_strategy", ctx.config.hda.strategy)))
+                                 (("lunarhda_map", name), ("lunarhda_strategy", ctx.config.hda.strategy)),
+                                 name not in _NO_PREDICTOR)
 
     def blocks():
         for i, j in g.tiles():

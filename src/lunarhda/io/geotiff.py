@@ -345,6 +345,12 @@ class RasterBand:
         measurements, ``"nearest"`` for classes).
     tags : tuple of (str, str)
         Dataset metadata items.
+    predictor : bool
+        Compress a float raster with GDAL's floating-point predictor (integer rasters
+        never take one). It pays on smooth fields and costs on piecewise ones: on a 2048^2
+        map, slope 20.2 -> 17.6 MB and the integrated cost 18.1 -> 15.9 MB with it, but a
+        distance map 3.4 -> 7.1 MB and the class rasters a little larger
+        (``benchmarks/bench_cog.py``).
     """
 
     description: str
@@ -353,6 +359,7 @@ class RasterBand:
     nodata: float | None = None
     resampling: str = "average"
     tags: tuple = ()
+    predictor: bool = True
 
     def __post_init__(self):
         if np.dtype(self.dtype).kind not in "fui":
@@ -374,11 +381,11 @@ def overview_factors(rows: int, cols: int) -> list[int]:
     return out
 
 
-def cog_options(dtype, compress: str = "auto") -> dict:
+def cog_options(dtype, compress: str = "auto", predictor: bool = True) -> dict:
     """The COG driver's creation options for a raster of ``dtype``.
 
-    ``"auto"`` is ZSTD at level 1 with GDAL's predictor (floating point for a float
-    raster, horizontal differencing for an integer one): lossless; see
+    ``"auto"`` is ZSTD at level 1, lossless, with GDAL's floating-point predictor for a
+    float raster when ``predictor`` (``RasterBand.predictor``); see
     ``benchmarks/bench_cog.py`` for its size and time against the alternatives.
     """
     if compress not in COMPRESSIONS:
@@ -387,8 +394,8 @@ def cog_options(dtype, compress: str = "auto") -> dict:
     opts = {"blocksize": COG_BLOCK, "bigtiff": "IF_SAFER", "compress": comp.upper()}
     if comp in ("zstd", "deflate"):
         opts["level"] = 1
-    if comp != "none":
-        opts["predictor"] = "FLOATING_POINT" if np.dtype(dtype).kind == "f" else "STANDARD"
+    if comp != "none" and predictor and np.dtype(dtype).kind == "f":
+        opts["predictor"] = "FLOATING_POINT"
     return opts
 
 
@@ -440,7 +447,7 @@ def write_cogs(bands: dict, shape: tuple, crs, transform, blocks, *, compress: s
     rows, cols = (int(v) for v in shape)
     token = uuid.uuid4().hex
     staging = {}
-    for k, path in enumerate(bands):
+    for path in bands:
         name = f".{os.path.basename(path)}.{token}.staging.tif"
         staging[path] = (os.path.join(os.fspath(staging_dir), name) if staging_dir is not None
                          else f"/vsimem/lunarhda/{name}")
@@ -471,7 +478,7 @@ def write_cogs(bands: dict, shape: tuple, crs, transform, blocks, *, compress: s
             d.close()
         for path, band in bands.items():
             with atomic_output(path) as tmp, flush_behind(tmp):
-                rio_copy(staging[path], tmp, driver="COG", **cog_options(band.dtype, compress))
+                rio_copy(staging[path], tmp, driver="COG", **cog_options(band.dtype, compress, band.predictor))
             _remove(staging[path])
     finally:
         for d in dst.values():
@@ -503,12 +510,14 @@ def dem_transform(dem: Dem):
 
 
 def write_geotiff(path, dem: Dem, values: np.ndarray | None = None, *, dtype="float32",
-                  description: str | None = None, units: str | None = None, compress: str = "auto"):
+                  description: str | None = None, units: str | None = None, compress: str = "auto",
+                  predictor: bool = True):
     """Write a (rows, cols) map on ``dem``'s grid as a single-band COG (NaN = nodata).
 
     The raster is north-up, in ``dem``'s CRS and its units (coordinates converted back by
     ``dem.crs_unit_m``), with the band's description and unit set; ``write_cogs`` with
-    one block (the one raster writer: compression, overviews, atomic).
+    one block (the one raster writer: compression, overviews, atomic); ``predictor``:
+    ``RasterBand.predictor``.
 
     Examples
     --------
@@ -521,7 +530,7 @@ def write_geotiff(path, dem: Dem, values: np.ndarray | None = None, *, dtype="fl
     if arr.shape != dem.shape:
         raise ValueError(f"values must have the DEM's shape {dem.shape}, got {arr.shape}")
     kind = "uint8" if arr.dtype == bool else dtype
-    band = RasterBand(description or "", units or "", kind)
+    band = RasterBand(description or "", units or "", kind, predictor=predictor)
     rows, cols = dem.shape
     write_cogs({os.fspath(path): band}, dem.shape, dem.crs, dem_transform(dem),
                [((0, 0, rows, cols), {os.fspath(path): np.flipud(arr)})], compress=compress)
