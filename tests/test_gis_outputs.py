@@ -392,3 +392,25 @@ def test_psafe_unknown_is_nodata_not_zero(tmp_path):
     np.testing.assert_allclose(p[ev], res.p_safe[ev].astype(np.float32))
     with rasterio.open(tmp_path / "o" / "p_unresolved.tif") as src:
         assert np.isnan(src.read(1)[::-1][45, 45])
+
+
+def test_without_pyogrio_the_geopackage_is_skipped_and_said(tmp_path, monkeypatch):
+    import lunarhda.io.errors as errors
+
+    real = errors.require
+
+    def no_pyogrio(module, extra, what):
+        if module.startswith("pyogrio"):
+            raise errors.MissingExtraError(f"{what} needs the optional package 'pyogrio': "
+                                           f"pip install 'lunarhda[{extra}]'")
+        return real(module, extra, what)
+
+    monkeypatch.setattr(errors, "require", no_pyogrio)
+    rng = np.random.default_rng(5)
+    cfg = hda.HdaConfig(planes=hda.PlaneFitConfig(method="fast"))
+    for crs, name in (("EPSG:32615", "earth"), (None, "local")):
+        res = hda.run_hda(Dem(rng.normal(0, 0.005, (60, 60)), 0.5, (480000.0, 4980000.0), crs), cfg, rng=0)
+        files, rec = hda.write_outputs(res, str(tmp_path / name), figures=False)
+        assert "target.gpkg" not in files and not (tmp_path / name / "target.gpkg").exists()
+        assert any("target.gpkg skipped" in w and "lunarhda[geo]" in w for w in rec["warnings"]), rec["warnings"]
+        assert ("target.geojson" in files) == (crs is not None)
