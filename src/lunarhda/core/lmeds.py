@@ -73,7 +73,7 @@ def lmeds_search(px, py, pz, npts, work, state, n_trials, max_draws):
     bnz = 1.0
     bd = 0.0
     good = 0
-    draw = 0
+    draw = np.int64(0)      # not 0: see the note on literals in core._jit
     h = npts // 2  # Rousseeuw's order statistic h = floor(n/2) + 1, 1-based
     while good < n_trials and draw < max_draws:
         ia, ib, ic = distinct_triple(state, draw, npts)
@@ -272,7 +272,7 @@ def lmeds_grid(Z: np.ndarray, s: float, off_r: np.ndarray, off_c: np.ndarray,
             if not math.isfinite(zc):
                 status[r, c] = UNKNOWN_CENTRE
                 continue
-            npts = 0
+            npts = np.int64(0)      # not 0: see the note on literals in core._jit
             for m in range(K):
                 rr = r + off_r[m]
                 cc = c + off_c[m]

@@ -922,7 +922,7 @@ def _psafe_row(r, z, sig, F, Fs, B, Bs, BB, BBarg, BBs, Mdisc, unk, P, PB, s, pa
             # node holding the maximum (a node certainly above the belly decides at once)
             mb = Mdisc[r, c]
             sb = 0.0
-            n_hi = 0
+            n_hi = np.int64(0)      # not 0: see the note on literals in core._jit
             for k in range(NK):
                 bi0 = blk_i[k, 0]
                 bj0 = blk_i[k, 1]
@@ -1086,7 +1086,9 @@ def lander_psafe(z, sig, F, Fs, B, Bs, BB, BBarg, BBs, Mdisc, unk, P, PB, s, pad
         Also fill ``p_o``, ``tilt_o``, ``safe_o`` ((O, rows, cols)).
     """
     for r in prange(z.shape[0]):
-        _psafe_row(r, z, sig, F, Fs, B, Bs, BB, BBarg, BBs, Mdisc, unk, P, PB, s, pad_di, pad_dj, coef, lam_max, grad_norm, diag_t, legs,
+        # np.int64(r): one specialisation of the row (prange's index is uint64 in the
+        # parallel loop and int64 where numba first types it; see core._jit)
+        _psafe_row(np.int64(r), z, sig, F, Fs, B, Bs, BB, BBarg, BBs, Mdisc, unk, P, PB, s, pad_di, pad_dj, coef, lam_max, grad_norm, diag_t, legs,
                    tile_i, tile_f, tile_start, pix, blk_i, blk_f, blk_start, body_r_m, body_r2, margin, clearance, tan_tol, worst,
                    z_cut, z_skip, p_out, o_out, tilt_out, safe_out, eval_out, per_o, p_o, tilt_o, safe_o)
 
@@ -1116,12 +1118,12 @@ def lander_clearance(z, F, B, Barg, o_map, P, T, s, pad_di, pad_dj, coef, diag_t
             o = o_map[r, c]
             if o < 0:
                 continue
-            known, _ = _pads(F, F, r, c, o, pad_di, pad_dj, L, h, sp)
+            known, _ = _pads(F, F, np.int64(r), c, o, pad_di, pad_dj, L, h, sp)
             if not known:
                 continue
             ka, kb, _, _, _ = _resting(h, diag_t, o, L, cS)
             z0a, gxa, gya = _plane(coef, o, ka, h, L)
             z0b, gxb, gyb = _plane(coef, o, kb, h, L)
-            out[r, c] = clearance - _exact_height(z, B, Barg, r, c, P, T, s, body_r2, tile_i, tile_f,
+            out[r, c] = clearance - _exact_height(z, B, Barg, np.int64(r), c, P, T, s, body_r2, tile_i, tile_f,
                                                   tile_in, tile_start, pix, z0a, gxa, gya, z0b, gxb, gyb, ub)
     return out

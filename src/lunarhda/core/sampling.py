@@ -108,8 +108,9 @@ def node_sigma(Z: np.ndarray, W: np.ndarray, M: np.ndarray, s: float, relief_slo
             w = W[r, c]
             if not w > 0.0:
                 continue
-            gx = _grad(Z, r, c, s, 0, 1)
-            gy = _grad(Z, r, c, s, 1, 0)
+            ri = np.int64(r)    # one specialisation (prange's index: uint64; see core._jit)
+            gx = _grad(Z, ri, c, s, 0, 1)
+            gy = _grad(Z, ri, c, s, 1, 0)
             # normal (-gx, -gy, 1) / |.|: n^T C n / n_z^2 = (-gx, -gy, 1) C (-gx, -gy, 1)^T
             cxx = M[MOM_C, r, c]
             cxy = M[MOM_C + 1, r, c]
