@@ -1,4 +1,4 @@
-"""Command line: ``lunarhda demo | scan | designate | montecarlo | experiment | map | descent``.
+"""Command line: ``lunarhda demo | scan | designate | montecarlo | experiment | map | descent | warmup``.
 
 The CLI parses arguments and calls the library; defaults come from the configuration
 dataclasses. Its contract:
@@ -195,14 +195,36 @@ def _strategies(text):
 
 # ------------------------------------------------------------------ running and output
 
-class _Reporter:
-    """Progress lines for long stages, printed by the main thread (see ``_interruptible``)."""
+#: True while ``warmup`` runs commands: its own lines stand for their output and progress
+_WARMING_UP = False
 
-    def __init__(self, enabled: bool):
-        self.enabled = enabled
+_EXPLAINED = False      # COMPILING said once in this process; later lines name the kernel
+
+#: how a compilation is announced: what, why, and how to do it once for all
+COMPILING = ("compiling numba kernels (the first run after installing or upgrading; later runs "
+             "load them from the cache, and `lunarhda warmup` compiles them all at once)")
+
+
+class _Reporter:
+    """Progress lines for long stages, printed by the main thread (see ``_interruptible``).
+
+    While numba compiles a kernel (a cold cache: ``core._jit.CompileWatch`` sees cache
+    misses only) the line says so and names the kernel instead of quoting the stage's
+    estimate, which the compilation makes wrong.
+    """
+
+    def __init__(self, enabled: bool, compiling_only: bool = False):
+        self.enabled = enabled and not _WARMING_UP
+        self.compiling_only = compiling_only     # no estimates, only what compiles
         self.lock = threading.Lock()
         self.stage = None       # (message, estimate_s, t0, announced)
         self.last_beat = 0.0
+        self.compiling = None   # the kernel last announced, and when the compilations started
+        self.watch = None
+        if self.enabled:
+            from .core._jit import compile_watch
+
+            self.watch = compile_watch()
 
     def __call__(self, message: str, seconds: float | None = None):  # called by the worker
         with self.lock:
@@ -224,14 +246,15 @@ class _Reporter:
                 return
             msg, est, t0, announced = st
             now = time.monotonic()
+            if self._tick_compiling(msg, now, st) or self.compiling_only:
+                return
             if not announced and est is not None and est >= 2.0:
                 _err_line(f"{msg}: about {_duration(est)} (Ctrl-C stops)")
                 st[3] = True
                 self.last_beat = now
             elif not announced and now - t0 >= 5.0:
                 # longer than its estimate: most often a first run compiling the kernels
-                _err_line(f"{msg}: still working after {_duration(now - t0)} (the first run after "
-                          "installing also compiles the numba kernels; later runs load them)")
+                _err_line(f"{msg}: still working after {_duration(now - t0)}")
                 st[1] = max(est or 0.0, 2 * (now - t0))
                 st[3] = True
                 self.last_beat = now
@@ -239,6 +262,32 @@ class _Reporter:
                 about = f" of about {_duration(est)}" if est is not None else ""
                 _err_line(f"... still {msg.split(' (')[0]}: {_duration(now - t0)}{about}")
                 self.last_beat = now
+
+
+    def _tick_compiling(self, msg, now, st) -> bool:
+        """Announce a compilation that has run for 0.5 s (once per kernel, then every 15 s);
+        True while one runs. The stage's estimate starts again when it ends."""
+        global _EXPLAINED
+        cur = self.watch.current() if self.watch is not None else None
+        if cur is None:
+            if self.compiling is not None:           # done: the stage's clock excludes it
+                st[2] += now - self.compiling[1]
+                self.compiling = None
+            return False
+        name, since = cur
+        if now - since < 0.5 and self.compiling is None:
+            return True                              # a short one is not worth a line
+        stage = msg.split(" (")[0]
+        if self.compiling is None or self.compiling[0] != name:
+            self.compiling = (name, since if self.compiling is None else self.compiling[1])
+            _err_line(f"{stage}: compiling numba kernel {name}" if _EXPLAINED else
+                      f"{stage}: {COMPILING}: {name}")
+            _EXPLAINED = True
+            self.last_beat = now
+        elif now - self.last_beat >= 15.0:
+            _err_line(f"... still compiling {name}: {_duration(now - since)}")
+            self.last_beat = now
+        return True
 
 
 def _duration(s: float) -> str:
@@ -302,8 +351,16 @@ def _interruptible(fn, reporter: _Reporter | None = None):
 
 def _emit(text: str):
     """Print to stdout; a closed pipe (``| head``) or no stdout at all (``>&-``) is not an
-    error of ours. Warnings kept so far are printed first, on stderr."""
+    error of ours. Warnings kept so far are printed first, on stderr. While ``warmup``
+    runs a command, neither is shown."""
+    if _WARMING_UP:
+        _WARNINGS.clear()
+        return
     _flush_warnings()
+    _stdout(text)
+
+
+def _stdout(text: str):
     if sys.stdout is None:
         return
     try:
@@ -555,49 +612,61 @@ def _status_code(res) -> int:
 
 # ------------------------------------------------------------------ commands
 
+def _demo_work(sc, lidar, cfg, seed):
+    """The demo's computation on scenario ``sc`` (``lunarhda warmup`` runs it on a small one)."""
+    import numpy as np
+
+    from .pipeline import simulate_single_shot
+    from .truth import lander_truth, touchdown_truth
+
+    scan_, res = simulate_single_shot(sc.dem, lidar, cfg, rng=seed + 1)
+    comparison = []
+    zone = sc.safe_zone
+    for name in _strategy_names():
+        if name == "psafe" and res.safety is None:
+            continue                     # --noise none: no P(safe) to rank by
+        r = res if name == res.config.strategy else res.restrategise(name)
+        d = r.designation
+        row = {"strategy": name, "status": d.status, "p_safe": d.p_safe}
+        if d.ok:
+            tt = touchdown_truth(sc.dem, d.x_m, d.y_m, cfg.footprint, cfg.thresholds)
+            cx, cy = zone.center_m
+            row.update(x=d.x_m, y=d.y_m, cost=d.cost, inside_safe_zone=bool(zone.contains(d.x_m, d.y_m)),
+                       distance_to_safe_zone_centre_m=float(np.hypot(d.x_m - cx, d.y_m - cy)),
+                       true_slope_deg=tt.slope_deg, true_max_deviation_m=tt.max_deviation_m,
+                       true_safe=tt.safe)
+            if res.safety is not None:
+                o = r.target_safety()["orientation_deg"]
+                lt = lander_truth(sc.dem, d.x_m, d.y_m, cfg.lander_model, cfg.psafe,
+                                  None if o is None else math.radians(o))
+                row.update(lander_true_safe=lt.safe, lander_true_tilt_deg=lt.tilt_deg,
+                           lander_true_clearance_m=lt.clearance_m)
+        comparison.append(row)
+    # what --rock-abundance auto would say of a declared rock model (the summary prints it)
+    auto = res.with_rock_model("auto") if res.assessment is not None and res.config.rock_model.declared else None
+    return scan_, res, comparison, auto
+
+
 def cmd_demo(a) -> int:
     import numpy as np
 
     from .io import OutputDir
     from .lidar import LidarConfig
     from .outputs import write_outputs
-    from .pipeline import simulate_single_shot
     from .terrain import table31_scenario
-    from .truth import lander_truth, touchdown_truth
 
     cfg = _hda_config(a)
     OutputDir(a.out)  # check --out before the work
     lidar = LidarConfig()
     t0 = time.perf_counter()
+    reporter = _Reporter(enabled=True)
 
     def work():
+        reporter("simulating the thesis Table 3.1 scenario")
         sc = table31_scenario(a.seed)
-        scan_, res = simulate_single_shot(sc.dem, lidar, cfg, rng=a.seed + 1)
-        comparison = []
-        zone = sc.safe_zone
-        for name in _strategy_names():
-            if name == "psafe" and res.safety is None:
-                continue                     # --noise none: no P(safe) to rank by
-            r = res if name == res.config.strategy else res.restrategise(name)
-            d = r.designation
-            row = {"strategy": name, "status": d.status, "p_safe": d.p_safe}
-            if d.ok:
-                tt = touchdown_truth(sc.dem, d.x_m, d.y_m, cfg.footprint, cfg.thresholds)
-                cx, cy = zone.center_m
-                row.update(x=d.x_m, y=d.y_m, cost=d.cost, inside_safe_zone=bool(zone.contains(d.x_m, d.y_m)),
-                           distance_to_safe_zone_centre_m=float(np.hypot(d.x_m - cx, d.y_m - cy)),
-                           true_slope_deg=tt.slope_deg, true_max_deviation_m=tt.max_deviation_m,
-                           true_safe=tt.safe)
-                if res.safety is not None:
-                    o = r.target_safety()["orientation_deg"]
-                    lt = lander_truth(sc.dem, d.x_m, d.y_m, cfg.lander_model, cfg.psafe,
-                                      None if o is None else math.radians(o))
-                    row.update(lander_true_safe=lt.safe, lander_true_tilt_deg=lt.tilt_deg,
-                               lander_true_clearance_m=lt.clearance_m)
-            comparison.append(row)
-        return sc, scan_, res, comparison
+        return (sc, *_demo_work(sc, lidar, cfg, a.seed))
 
-    sc, scan_, res, comparison = _interruptible(work)
+    sc, scan_, res, comparison, auto = _interruptible(work, reporter)
     zone = sc.safe_zone
     record = res.to_record()
     mine = next(c for c in comparison if c["strategy"] == res.config.strategy)
@@ -634,8 +703,7 @@ def cmd_demo(a) -> int:
                          f"true {'safe' if c['true_safe'] else 'UNSAFE'}{lander}")
         else:
             lines.append(f"  {c['strategy']:<13} no safe site")
-    if res.assessment is not None and res.config.rock_model.declared:
-        auto = res.with_rock_model("auto")
+    if auto is not None:
         ad = auto.designation
         u = auto.assessment.unresolved
         lines.append(f"rock model declared k = {res.config.rock_model.abundance:g}: this simulated scenario's boulders "
@@ -927,6 +995,128 @@ def cmd_experiment(a) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------- lunarhda warmup (issue 22)
+
+#: the commands ``lunarhda warmup`` runs, each on a small input through its own code path
+#: (a kernel compiles for its argument types, not its sizes: a small run compiles what a
+#: large one does). montecarlo, experiment and descent share most kernels with these.
+WARMUP_COMMANDS = ("designate", "demo", "scan", "map")
+
+
+def _warmup_steps(work_dir: str, commands):
+    """``(label, fn)`` of each warm-up run; ``fn()`` runs it in ``work_dir``."""
+    import numpy as np
+
+    from .io import write_geotiff
+    from .lidar import LidarConfig
+    from .terrain import Dem, table31_scenario
+
+    rng = np.random.default_rng(0)
+    j = functools.partial(os.path.join, work_dir)
+    # 3000 points on 30 m x 30 m of gently rough ground, as a small frame would give
+    pts = np.column_stack([rng.uniform(0, 30, 3000), rng.uniform(0, 30, 3000), rng.normal(0, 0.02, 3000)])
+    dem = Dem(rng.normal(0.0, 0.02, (96, 96)), 0.5, (1000.0, 2000.0), "EPSG:32615")
+
+    def command(*argv):
+        def run():
+            args = build_parser().parse_args([str(x) for x in argv])
+            args.func(args)
+        return run
+
+    def demo():
+        dflt = build_parser().parse_args(["demo", "--out", j("demo")])
+        sc = table31_scenario(0, size_m=30.0, cell_size_m=0.3)
+        _demo_work(sc, LidarConfig(altitude_m=150.0, samples=34), _hda_config(dflt), 0)
+
+    steps = []
+    if "designate" in commands:
+        np.save(j("cloud.npy"), pts)
+        write_geotiff(j("dem.tif"), dem)
+        steps += [("designate points", command("designate", j("cloud.npy"), "--out", j("des-points"),
+                                                 "--no-figures")),
+                  ("designate DEM", command("designate", j("dem.tif"), "--out", j("des-dem"),
+                                              "--no-figures"))]
+    if "demo" in commands:
+        steps.append(("demo", demo))
+    if "scan" in commands:
+        np.save(j("dem.npy"), dem.z_m)
+        steps.append(("scan", command("scan", j("dem.npy"), "--cell-size", 0.5, "--altitude", 100,
+                                      "--samples", 40, "--out", j("scan.npy"))))
+    if "map" in commands:
+        from .psafe import LanderSiteProbability
+        from .regionmap import RegionMapConfig
+
+        steps.append(("map", lambda: _warm_map(RegionMapConfig(), LanderSiteProbability("thesis"), j("map"))))
+    return steps
+
+
+def _warm_map(cfg, hook, work_dir: str):
+    """``map_region`` with ``cfg`` on a small made-up DTM, in this process: its kernels,
+    compiled here once, are loaded by the Dask workers (each would compile them itself)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from .io import write_geotiff
+    from .regionmap import map_region
+    from .terrain import Dem
+
+    os.makedirs(work_dir, exist_ok=True)
+    dtm = os.path.join(work_dir, "dtm.tif")
+    rng = np.random.default_rng(0)
+    write_geotiff(dtm, Dem(rng.normal(0.0, 0.02, (96, 96)), 0.5, (1000.0, 2000.0), "EPSG:32615"))
+    cfg = replace(cfg, tile=max(cfg.tile, 128))     # the kernels, not the tiling, are the point
+    map_region(dtm, os.path.join(work_dir, "out"), cfg, workers=0, progress=False, site_probability=hook)
+
+
+def cmd_warmup(a) -> int:
+    """Run each command on a small input so that numba compiles (or loads) its kernels.
+
+    Prints each compiled kernel and its time; a second run finds them in the cache and
+    compiles nothing.
+    """
+    import tempfile
+
+    import numba
+
+    from .core._jit import compile_watch
+
+    bad = [c for c in a.commands if c not in WARMUP_COMMANDS]
+    if bad:
+        raise UsageError(f"warmup: unknown command {bad[0]!r}; choose from {', '.join(WARMUP_COMMANDS)} "
+                         "(or none: all)")
+    watch = compile_watch()
+    commands = tuple(dict.fromkeys(a.commands)) or WARMUP_COMMANDS
+    where = numba.config.CACHE_DIR or "beside the package's sources (__pycache__), or numba's user cache"
+    _stdout(f"lunarhda warmup: {', '.join(commands)}; numba cache: {where}")
+    reporter = _Reporter(enabled=True, compiling_only=True)
+    t_all, n_all = time.perf_counter(), len(watch.log)
+    global _WARMING_UP
+    with tempfile.TemporaryDirectory(prefix="lunarhda-warmup-") as tmp:
+        steps = _warmup_steps(tmp, commands)
+        _WARMING_UP = True
+        try:
+            for label, fn in steps:
+                t0, n0 = time.perf_counter(), len(watch.log)
+                reporter(f"warmup {label}")
+                _interruptible(fn, reporter)
+                _WARNINGS.clear()       # what a run on made-up ground says is not for the user
+                new = watch.log[n0:]
+                dt = time.perf_counter() - t0
+                if new:
+                    lines = [f"  {label:<20} compiled {len(new)} kernel{'s' * (len(new) != 1)} in {dt:.1f} s"]
+                    lines += [f"    {s:6.1f} s  {name}" for name, s in sorted(new, key=lambda x: -x[1])]
+                else:
+                    lines = [f"  {label:<20} nothing to compile (loaded from the cache; {dt:.1f} s)"]
+                _stdout("\n".join(lines))
+        finally:
+            _WARMING_UP = False
+    n = len(watch.log) - n_all
+    _emit(f"lunarhda warmup: {n} kernel{'s' * (n != 1)} compiled, {time.perf_counter() - t_all:.1f} s"
+          + ("; later runs load them from the cache" if n else "; the cache was warm"))
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------- lunarhda map (issue 12)
 
 def _add_map_parser(sub):
@@ -1010,15 +1200,36 @@ def cmd_map(a) -> int:
 
         hook = LanderSiteProbability(a.lander, a.height_sigma)
     t0 = time.perf_counter()
+    reporter = _Reporter(enabled=not a.no_progress, compiling_only=True)
+
+    def warm():
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="lunarhda-map-warm-") as tmp:
+            try:
+                _warm_map(cfg, hook, tmp)
+            except Exception:       # only a head start: the run itself says what is wrong
+                pass
+
+    def before_workers():
+        # a LocalCluster's workers would each compile a cold cache's kernels while the ETA
+        # waits for their first tile: compile them here, once, saying so
+        reporter("map, before the workers start")
+        _interruptible(warm, reporter)
 
     def work():
         return map_region(a.dtm, a.out, cfg, workers=a.workers, scheduler=a.scheduler,
-                          resume=a.resume, progress=not a.no_progress, site_probability=hook)
+                          resume=a.resume, progress=not a.no_progress, site_probability=hook,
+                          before_workers=before_workers if a.scheduler is None else None)
 
     try:
         # in this process the kernels hold the main thread: run them in a worker thread so
         # that Ctrl-C is taken at once; Dask's client waits interruptibly itself
-        res = _interruptible(work) if a.workers == 0 else work()
+        if a.workers == 0:
+            reporter("map")
+            res = _interruptible(work, reporter)
+        else:
+            res = work()
     except KeyboardInterrupt as exc:
         parts = os.path.join(a.out, "parts")
         return _stopped(exc, f"; finished tiles are kept in {parts}: rerun the same command with --resume"
@@ -1383,6 +1594,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_map_parser(sub)
     _add_descent_parser(sub)
+    w = sub.add_parser("warmup", help="compile the numba kernels of the commands into the cache once "
+                                      "(make demo runs it); a second run only checks", epilog=EPILOG)
+    w.add_argument("commands", nargs="*", metavar="COMMAND",
+                   help=f"the commands to warm up: {', '.join(WARMUP_COMMANDS)} (default: all)")
+    _add_common(w)
+    w.set_defaults(func=cmd_warmup)
     return p
 
 

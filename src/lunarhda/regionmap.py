@@ -1372,13 +1372,18 @@ class _Progress:
     """Progress on stderr: the pass, its units, and an ETA for the whole run.
 
     The ETA extrapolates this call's rate over the work left, each pass weighing its
-    typical share of a run (``_PHASE_WEIGHTS``).
+    typical share of a run (``_PHASE_WEIGHTS``); time this process spent compiling numba
+    kernels (a cold cache, ``core._jit.CompileWatch``) is left out of the rate.
     """
 
     def __init__(self, enabled: bool):
+        from .core._jit import compile_watch
+
         self.enabled = enabled
         self.tty = sys.stderr.isatty()
         self.t0 = time.perf_counter()
+        self.watch = compile_watch()
+        self.compiled0 = self.watch.seconds()
         self.phases: dict[str, list[int]] = {}
         self.gained = 0.0
         self.last: dict[str, int] = {}
@@ -1404,7 +1409,8 @@ class _Progress:
         if not self.enabled:
             return
         el = time.perf_counter() - self.t0
-        eta = el * self._left() / self.gained if self.gained > 0 else float("inf")
+        work = max(el - (self.watch.seconds() - self.compiled0), 1e-3)
+        eta = work * self._left() / self.gained if self.gained > 0 else float("inf")
         width = 24
         fill = int(width * done / total)
         line = (f"lunarhda map {phase:<8} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} "
@@ -1601,7 +1607,7 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
                workers: int | None = None, scheduler: str | None = None, resume: bool = False,
                progress: bool = True,
                site_probability: SiteProbability | Callable | None = None,
-               timeout_s: float = 20.0) -> RegionMapResult:
+               timeout_s: float = 20.0, before_workers: Callable[[], None] | None = None) -> RegionMapResult:
     """Hazard maps, costs and ranked landing sites of a whole DTM, tile by tile.
 
     Parameters
@@ -1629,6 +1635,10 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         P(safe) of each ranked site (module docstring).
     timeout_s : float
         How long to wait for ``scheduler`` (and one of its workers), s.
+    before_workers : callable or None
+        Called once the inputs and ``out_dir`` are checked, before a Dask run starts its
+        workers (not with ``workers=0``): the command line compiles the tile kernels there,
+        once, which each worker would otherwise do on a cold cache.
 
     Returns
     -------
@@ -1693,7 +1703,7 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
             return _result_from_record(out_dir)
         _scan_fills(path, grid)            # the whole DTM, before any tile (the content is the one hashed)
         return _map_locked(path, out_dir, config, grid, record, state, parent, workers, scheduler,
-                           timeout_s, progress, site_probability)
+                           timeout_s, progress, site_probability, before_workers)
     except BaseException as exc:
         full = disk_full(exc, out_dir) if state is not None else None
         if full is not None and os.path.isdir(os.path.join(out_dir, "parts")):
@@ -1711,7 +1721,7 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
 
 
 def _map_locked(path, out_dir, config, grid, record, state, parent, workers, scheduler, timeout_s,
-                progress, site_probability) -> RegionMapResult:
+                progress, site_probability, before_workers=None) -> RegionMapResult:
     """``map_region`` once it holds ``--out``'s lock and ``state`` is 'new' or 'resume'."""
     d_bytes = 4 if _dist.big_distance(grid.rows, grid.cols) < 2 ** 32 else 8
     need = _estimate_bytes(grid, config, d_bytes)
@@ -1722,6 +1732,8 @@ def _map_locked(path, out_dir, config, grid, record, state, parent, workers, sch
     if grid.crs_wkt is None:
         sys.stderr.write(f"lunarhda map: warning: {path} has no CRS; outputs will have none and "
                          "cell sizes are taken as metres\n")
+    if before_workers is not None and (workers != 0 or scheduler is not None):
+        before_workers()
     runner = _Runner(workers, scheduler, timeout_s,
                      probe=(os.path.abspath(os.fspath(path)), parent))
     interrupted = False
