@@ -18,14 +18,20 @@ same loop: the ratios of the two are what this change does to a cold run. The ma
 shared by several engineers: quote the medians and ratios, rerun the absolute figures on
 a quiet machine.
 
-Measured (2 shared cores, load 2-3, one repeat; issue 22's commit vs its parent in the
-same process):
+Measured (issue 22; 2 cores shared with other engineers' jobs, load 2-4, so absolute
+figures swing by half; one repeat, interleaved in one process; "before" = the parent
+commit's src via ``--baseline-src``):
 
-======================== ====== =====
-run                      before after
-======================== ====== =====
-designate 10k, cold      see the report of issue 22
-======================== ====== =====
+============================== ======= ======= =====
+run                             before   after ratio
+============================== ======= ======= =====
+designate 10k points, cold      202.8 s 140.0 s 1.45x
+demo, cold                      129.5 s 100.4 s 1.29x
+warmup, cold (all commands)           - 150.7 s
+warmup again                          -   6.1 s 24.6x
+designate 10k after warmup            -   2.5 s 56x faster than cold
+demo after warmup                     -   7.0 s 14x faster than cold
+============================== ======= ======= =====
 """
 from __future__ import annotations
 

@@ -77,7 +77,7 @@ def test_second_warmup_compiles_nothing(warmed):
     assert sum(v["misses"] for v in k.values()) == 0, {n: v for n, v in k.items() if v["misses"]}
     assert all(v["hits"] > 0 for v in k.values())
     assert "0 kernels compiled" in out and "the cache was warm" in out
-    assert out.count("nothing to compile") == 5, out
+    assert out.count("nothing to compile") == 6, out
     print(f"warm warmup: {dt:.1f} s")
 
 
@@ -147,6 +147,9 @@ def test_reporter_names_the_kernel_while_compiling_and_drops_the_estimate(capsys
     r("planes (LMedS)", 8.0)
     t_stage = r.stage[2]
     now = time.monotonic()
+    r.watch.cur = ("core.lmeds.lmeds_grid", now - 1.0)
+    r.tick()                                        # 1 s: not yet worth a line
+    assert capsys.readouterr().err == ""
     r.watch.cur = ("core.lmeds.lmeds_grid", now - 2.0)
     r.tick()
     r.tick()                                        # once per kernel

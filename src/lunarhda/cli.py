@@ -265,7 +265,7 @@ class _Reporter:
 
 
     def _tick_compiling(self, msg, now, st) -> bool:
-        """Announce a compilation that has run for 0.5 s (once per kernel, then every 15 s);
+        """Announce a compilation that has run for 2 s (then each kernel, and every 15 s);
         True while one runs. The stage's estimate starts again when it ends."""
         global _EXPLAINED
         cur = self.watch.current() if self.watch is not None else None
@@ -275,7 +275,7 @@ class _Reporter:
                 self.compiling = None
             return False
         name, since = cur
-        if now - since < 0.5 and self.compiling is None:
+        if now - since < 2.0 and self.compiling is None:
             return True                              # a short one is not worth a line
         stage = msg.split(" (")[0]
         if self.compiling is None or self.compiling[0] != name:
@@ -659,10 +659,10 @@ def cmd_demo(a) -> int:
     OutputDir(a.out)  # check --out before the work
     lidar = LidarConfig()
     t0 = time.perf_counter()
-    reporter = _Reporter(enabled=True)
+    reporter = _Reporter(enabled=True, compiling_only=True)   # the demo is seconds, once compiled
 
     def work():
-        reporter("simulating the thesis Table 3.1 scenario")
+        reporter("demo")
         sc = table31_scenario(a.seed)
         return (sc, *_demo_work(sc, lidar, cfg, a.seed))
 
@@ -1030,7 +1030,11 @@ def _warmup_steps(work_dir: str, commands):
 
     steps = []
     if "designate" in commands:
+        from .io.pcd import lzf_decompress
+
         np.save(j("cloud.npy"), pts)
+        # a binary_compressed PCD's LZF block: one literal run of 3 bytes
+        steps.append(("designate PCD (LZF)", lambda: lzf_decompress(bytes([2, 1, 2, 3]), 3)))
         write_geotiff(j("dem.tif"), dem)
         steps += [("designate points", command("designate", j("cloud.npy"), "--out", j("des-points"),
                                                  "--no-figures")),
