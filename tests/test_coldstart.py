@@ -72,8 +72,10 @@ def test_second_warmup_compiles_nothing(warmed):
     dt = time.perf_counter() - t0
     assert again["codes"] == [0]
     k = again["kernels"]
-    # the kernels the first run compiled or loaded are all loaded, none compiled
-    assert set(k) == set(first["kernels"])
+    # the kernels the second run uses are among those the first compiled or loaded, and
+    # all are loaded, none compiled (after a cold first run, the kernels that others call
+    # come back inside their callers' cache entries, so fewer dispatchers show)
+    assert k and set(k) <= set(first["kernels"])
     assert sum(v["misses"] for v in k.values()) == 0, {n: v for n, v in k.items() if v["misses"]}
     assert all(v["hits"] > 0 for v in k.values())
     assert "0 kernels compiled" in out and "the cache was warm" in out
