@@ -255,7 +255,8 @@ def test_record_keeps_the_result_json_field_names():
                          "cutoff", "min_points", "footprint_shape", "roughness", "gravity",
                          "max_draws_factor", "refine_steps", "method", "fast_max_points",
                          "fast_outlier_m", "fast_iterations", "fast_planarity_deg",
-                         "fast_full_refine", "fast_robust", "fast_tile", "fast_consensus_points"]
+                         "fast_full_refine", "fast_robust", "fast_tile", "fast_consensus_points",
+                         "method_requested", "method_choice"]   # issue 22: what method="auto" chose
     assert (rec["footprint_m"], rec["footprint_shape"], rec["n_trials"], rec["fast_tile"]) == \
         (3.0, "disk", 4, 8)
     assert rec["gravity"] == [0.0, 0.0, -1.0]

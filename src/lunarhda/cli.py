@@ -232,11 +232,14 @@ class _Reporter:
                 # longer than its estimate: most often a first run compiling the kernels
                 _err_line(f"{msg}: still working after {_duration(now - t0)} (the first run after "
                           "installing also compiles the numba kernels; later runs load them)")
-                st[1] = max(est or 0.0, 2 * (now - t0))
+                st[1] = est          # no invented figure: only a real estimate is repeated
                 st[3] = True
                 self.last_beat = now
             elif announced and now - self.last_beat >= 15.0:
-                about = f" of about {_duration(est)}" if est is not None else ""
+                # past its estimate, a stage says so instead of repeating a figure it has
+                # outrun ("50 s of about 10 s")
+                about = ("" if est is None else f" of about {_duration(est)}" if now - t0 <= est
+                         else f", longer than the {_duration(est)} estimated")
                 _err_line(f"... still {msg.split(' (')[0]}: {_duration(now - t0)}{about}")
                 self.last_beat = now
 
@@ -390,10 +393,11 @@ def _add_hda_options(p, d):
                    help="DTNR/DTNS cost form (default %(default)s)")
     p.add_argument("--scale", choices=("rousseeuw", "thesis"), default=d.planes.scale,
                    help="LMedS robust scale: Rousseeuw & Leroy, or eq. 9-10 as printed")
-    p.add_argument("--method", choices=("exact", "fast"), default=d.planes.method,
-                   help="smooth planes: LMedS on every window point, or the full-resolution "
-                        "method (sliding-window least squares, robust refits where windows "
-                        "are not one plane)")
+    p.add_argument("--method", choices=("auto", "exact", "fast"), default=d.hda.planes.method,
+                   help="smooth planes: auto (default: exact up to 2e7 window points in all, i.e. "
+                        "cells x window cells, fast above), LMedS on every window point, or the "
+                        "full-resolution method (sliding-window least squares, robust refits where "
+                        "windows are not one plane)")
     p.add_argument("--fast-robust", choices=("consensus", "window"), default=d.planes.fast.robust,
                    help="with --method fast: robust refits from candidate planes shared by "
                         "16 x 16-cell blocks (default), or subsampled LMedS window by window")

@@ -74,10 +74,12 @@ class LevelFrame:
     tilt_deg: float = float("nan")
 
     def apply(self, points: np.ndarray) -> np.ndarray:
-        return points @ self.rotation.T + self.offset
+        # einsum's own loop, not BLAS: a (N, 3) x (3, 3) product is memory-bound, and a
+        # threaded BLAS on busy cores took 0.1-0.2 s for the 271 k-point Kinect frame (30 ms here)
+        return np.einsum("ij,kj->ik", points, self.rotation) + self.offset
 
     def invert(self, points: np.ndarray) -> np.ndarray:
-        return (points - self.offset) @ self.rotation
+        return np.einsum("ij,jk->ik", points - self.offset, self.rotation)
 
     def to_record(self) -> dict:
         def num(v):
@@ -130,9 +132,53 @@ def frame_from_pose(position_m, rpy_rad) -> LevelFrame:
     return LevelFrame(R, pos, False, tilt_deg=float(np.degrees(np.arccos(np.clip(-R[2, 2], -1, 1)))))
 
 
+def _triples(S: np.ndarray, trials: int, rng):
+    """The RANSAC triples' planes: a point on each (A), its unit normal (N), and which are valid.
+
+    The triples are drawn one by one from ``rng`` exactly as the original loop drew them
+    (``_dominant_plane_reference``), so a seed gives the same planes.
+    """
+    idx = np.empty((trials, 3), dtype=np.int64)
+    for k in range(trials):
+        idx[k] = rng.choice(S.shape[0], 3, replace=False)
+    a, b, c = S[idx[:, 0]], S[idx[:, 1]], S[idx[:, 2]]
+    n = np.cross(b - a, c - a)
+    nn = np.linalg.norm(n, axis=1)
+    valid = nn >= 1e-12
+    N = np.divide(n, nn[:, None], out=np.zeros_like(n), where=valid[:, None])
+    return np.ascontiguousarray(a), np.ascontiguousarray(N), valid
+
+
+def _refit(P: np.ndarray, best_p: np.ndarray, best_n: np.ndarray, thr: float):
+    """The reference's refit: inliers of the RANSAC plane, their centroid and smallest axis."""
+    inl = np.abs((P - best_p) @ best_n) < thr
+    Q = P[inl]
+    cen = Q.mean(axis=0)
+    _, V = np.linalg.eigh(np.cov((Q - cen).T))
+    return V[:, 0], cen, inl
+
+
+def _refit_fast(P: np.ndarray, best_p: np.ndarray, best_n: np.ndarray, thr: float):
+    """``_refit`` from one pass of moments (``core.ransac.plane_inliers``)."""
+    from .core.ransac import plane_inliers
+
+    inl, cnt, s, ss = plane_inliers(P, np.ascontiguousarray(best_p), np.ascontiguousarray(best_n), float(thr))
+    m = s / cnt
+    cov = (ss - cnt * np.outer(m, m)) / max(cnt - 1, 1)
+    _, V = np.linalg.eigh(cov)
+    return V[:, 0], best_p + m, inl
+
+
 def dominant_plane(points: np.ndarray, rng=0, *, threshold_m: float = 0.01, trials: int = 300,
                    sample: int = 20000):
     """The plane holding the most points: RANSAC on a subsample, least squares on its inliers.
+
+    ``sample`` points are drawn at random; ``trials`` random triples of them each define
+    a plane, and the one with the most sample points within ``threshold_m`` wins (the
+    first of equals). Its inliers among all the points get an orthogonal least-squares
+    refit. The triples are scored by one parallel kernel (``core.ransac.plane_support``);
+    ``_dominant_plane_reference`` is the plain loop it replaces and gives the same answer
+    for the same ``rng`` (tested).
 
     Returns
     -------
@@ -140,13 +186,40 @@ def dominant_plane(points: np.ndarray, rng=0, *, threshold_m: float = 0.01, tria
     centroid : (3,) float array, m
     inliers : (N,) bool array
         Points within ``threshold_m`` of the RANSAC plane.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> g = np.random.default_rng(0)
+    >>> P = np.column_stack([g.uniform(0, 1, 500), g.uniform(0, 1, 500), g.normal(0, 1e-3, 500)])
+    >>> n, c, inl = dominant_plane(P, 0)
+    >>> bool(abs(n[2]) > 0.999), bool(inl.mean() > 0.9)
+    (True, True)
     """
+    from .core.ransac import plane_support
+
     P = as_points("points", points)
     if P.shape[0] < 3:
         raise ValueError(f"need at least 3 points to find the ground plane, got {P.shape[0]}")
     thr = positive("threshold_m", threshold_m)
     rng = as_rng(rng)
     positive_int("trials", trials, 1)
+    S = np.ascontiguousarray(P[rng.choice(P.shape[0], size=min(sample, P.shape[0]), replace=False)])
+    A, N, valid = _triples(S, trials, rng)
+    if not valid.any():
+        raise ValueError("no plane found: the points are collinear")
+    k = int(np.argmax(plane_support(S, A, N, valid, float(thr))))   # the first of equals
+    return _refit_fast(np.ascontiguousarray(P), A[k], N[k], thr)
+
+
+def _dominant_plane_reference(points: np.ndarray, rng=0, *, threshold_m: float = 0.01,
+                              trials: int = 300, sample: int = 20000):
+    """``dominant_plane`` as a plain loop over the triples (the slow reference for the tests)."""
+    P = as_points("points", points)
+    if P.shape[0] < 3:
+        raise ValueError(f"need at least 3 points to find the ground plane, got {P.shape[0]}")
+    thr = positive("threshold_m", threshold_m)
+    rng = as_rng(rng)
     S = P[rng.choice(P.shape[0], size=min(sample, P.shape[0]), replace=False)]
     best, best_n, best_p = -1, None, None
     for _ in range(trials):
@@ -161,11 +234,7 @@ def dominant_plane(points: np.ndarray, rng=0, *, threshold_m: float = 0.01, tria
             best, best_n, best_p = cnt, n, a
     if best_n is None:
         raise ValueError("no plane found: the points are collinear")
-    inl = np.abs((P - best_p) @ best_n) < thr
-    Q = P[inl]
-    cen = Q.mean(axis=0)
-    _, V = np.linalg.eigh(np.cov((Q - cen).T))
-    return V[:, 0], cen, inl
+    return _refit(P, best_p, best_n, thr)
 
 
 def estimate_level_frame(points: np.ndarray, rng=0, *, threshold_m: float = 0.01,

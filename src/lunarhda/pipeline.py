@@ -78,6 +78,8 @@ class HdaConfig:
     ----------
     planes : PlaneFitConfig
         Footprint (``planes.footprint``, also ``HdaConfig.footprint``), LMedS settings.
+        Default ``method="auto"``: the exact LMedS on small maps, the fast method on
+        large ones (``PlaneFitConfig.resolved``; the result's config holds the choice).
     thresholds : HazardThresholds
         Slope and roughness tolerances.
     strategy : str
@@ -133,7 +135,7 @@ class HdaConfig:
         abundance estimated from the map by default, or declared).
     """
 
-    planes: PlaneFitConfig = PlaneFitConfig()
+    planes: PlaneFitConfig = PlaneFitConfig(method="auto")
     thresholds: HazardThresholds = HazardThresholds()
     strategy: str = "ls+dtnr+dtns"
     distance_form: str = "inverse"
@@ -682,10 +684,41 @@ def resolution_warnings(cell_size_m: float, config: "HdaConfig") -> list[str]:
 
 
 def plane_fit_seconds(cells: int, window_cells: int, method: str) -> float:
-    """Rough wall time of the plane fit on this machine class (2 cores), for progress lines."""
+    """Rough wall time of the plane fit on this machine class (2 cores), for progress lines.
+
+    Measured (``benchmarks/bench_cli.py``): exact 1.2e-8 s per window point (14 s for
+    the Kinect frame's 511 x 534 cells x 67 x 67 window on 2 idle cores), fast 1.2-2e-6 s
+    per cell. ``_plane_fit_estimate`` corrects the exact one for the machine's load.
+    """
     if method == "exact":
-        return cells * (1e-6 + 1.0e-8 * window_cells)
-    return cells * 7e-7
+        return cells * (1e-6 + 1.2e-8 * window_cells)
+    return cells * 1.5e-6
+
+
+def _plane_fit_estimate(dem: Dem, config: "HdaConfig") -> float:
+    """``plane_fit_seconds``, for a long exact fit scaled by a timed probe of the same kernel.
+
+    The static figure assumes idle cores; with the other core busy the exact LMedS took
+    3-4 x longer than printed. A fit that the static figure puts at 2 s or more is
+    preceded by the same fit on a small synthetic map (a window of at most 41 x 41 cells,
+    at least 2e6 window points: about 1 % of such a fit) whose time per window point
+    scales the estimate.
+    """
+    rows, cols = dem.shape
+    side = 2 * config.footprint.half_width(dem.cell_size_m) + 1
+    est = plane_fit_seconds(rows * cols, side * side, config.planes.method)
+    if config.planes.method != "exact" or est < 2.0:
+        return est
+    k = min(side, 41)               # probe window, cells a side
+    n = max(2 * k + 1, int(math.sqrt(2e6 / (k * k))) + k)
+    g = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:n, 0:n] * dem.cell_size_m
+    probe = Dem(0.1 * xx + 0.05 * yy + g.normal(0.0, 0.01 * config.footprint.size_m, (n, n)), dem.cell_size_m)
+    pc = replace(config.planes, footprint=Footprint((k - 1) * dem.cell_size_m, config.footprint.shape))
+    t0 = time.perf_counter()
+    fit_planes(probe, pc, 0)
+    per_point = (time.perf_counter() - t0) / (n * n * k * k)
+    return max(est, rows * cols * (1e-6 + per_point * side * side))
 
 
 def _note(progress, message: str, seconds: float | None = None):
@@ -704,10 +737,12 @@ def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, pro
     rng = as_rng(rng)
     timings = dict(timings or {})
     rows, cols = dem.shape
+    # method="auto" decided for this map: the result's config (and result.json) says which ran
+    config = replace(config, planes=config.planes.resolved(dem.shape, dem.cell_size_m))
     hw = config.footprint.half_width(dem.cell_size_m)
     _note(progress, f"fitting smooth planes on {rows} x {cols} cells ({config.planes.method} method, "
                     f"{2 * hw + 1} x {2 * hw + 1} window)",
-          plane_fit_seconds(rows * cols, (2 * hw + 1) ** 2, config.planes.method))
+          _plane_fit_estimate(dem, config) if progress is not None else None)
     t0 = time.perf_counter()
     planes = fit_planes(dem, config.planes, rng)
     t1 = time.perf_counter()
@@ -1000,8 +1035,10 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
             _check_strip(pts, config)
         origin_m, shape = grid_for_points(pts, gsd)
     check_grid(shape, gsd, config)
+    # measured 0.17 s for 10 k points and 0.9 s for the Kinect's 271 k (most of it the
+    # returns' noise estimate); it was pts * 2e-8 (5 ms for the Kinect)
     _note(progress, f"regridding {pts.shape[0]:,} points onto {shape[0]} x {shape[1]} cells at {gsd:g} m",
-          pts.shape[0] * 2e-8)
+          0.1 + pts.shape[0] * 3e-6)
     rg, sigma, rg_warn = _regrid_with_sigma(pts, gsd, origin_m, shape, crs, crs_unit, config, noise)
     if rg_warn:
         extra["warnings"] = tuple(extra.get("warnings", ())) + rg_warn

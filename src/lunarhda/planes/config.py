@@ -7,7 +7,7 @@ exact method, the fast one and the reference oracle all start from it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -17,9 +17,14 @@ from ..footprint import Footprint
 from ..terrain import Dem
 
 __all__ = ["PlaneFitConfig", "FastOptions", "FitSetup", "n_trials_for", "prepare_fit",
-           "METHODS", "SCALES", "ROUGHNESS", "ROBUST"]
+           "METHODS", "SCALES", "ROUGHNESS", "ROBUST", "AUTO_EXACT_MAX_POINTS"]
 
-METHODS = ("exact", "fast")
+METHODS = ("auto", "exact", "fast")
+#: ``method="auto"`` runs the exact LMedS up to this many window points in all (cells x
+#: footprint window cells: about 0.2-0.5 s on 2 cores), the fast method above. The fast
+#: method's agreement with the exact one is tested from 120 x 120 cells with a 51 x 51
+#: window (3.7e7 points, ``tests/test_planes.py``), the first size ``auto`` hands to it.
+AUTO_EXACT_MAX_POINTS = 20_000_000
 SCALES = {"rousseeuw": _k.SCALE_ROUSSEEUW, "thesis": _k.SCALE_THESIS}
 ROUGHNESS = {"cell": _k.ROUGH_CELL, "footprint_max": _k.ROUGH_MAX}
 ROBUST = ("consensus", "window")
@@ -137,13 +142,30 @@ class PlaneFitConfig:
         reselect, refit; stop when the inlier count repeats): with few trials (eq. 8
         gives 4) and large windows the single refit depends on which triples were drawn,
         the iterated one much less (see ``benchmarks/bench_fullres.py``).
-    method : {"exact", "fast"}
+    method : {"auto", "exact", "fast"}
         ``"exact"``: LMedS on every window point (the thesis's algorithm,
         ``planes.exact``). ``"fast"``: sliding-window least-squares planes everywhere
         with the outlier cells left out, and robust fits only where a window is not one
         plane (``planes.fast``; square footprint and ``roughness="cell"`` only).
+        ``"auto"`` (``HdaConfig``'s and the CLI's default): exact while the map's window
+        points (cells x window cells) stay within ``AUTO_EXACT_MAX_POINTS``, fast above
+        (where the fast method is available); ``resolved`` makes the choice for one map.
+        ``fit_planes`` with the default ``"exact"`` stays the thesis's algorithm.
     fast : FastOptions
         The fast method's options (unused by the exact one).
+    method_choice : str or None
+        Set by ``resolved`` when ``method`` was ``"auto"``: why this method (one line,
+        ``result.json``'s ``parameters.lmeds.method_choice``). None: the method was given.
+
+    Examples
+    --------
+    >>> PlaneFitConfig(method="auto").resolved((101, 101), 0.875).method  # Table 3.1: 7 x 7
+    'exact'
+    >>> kinect = PlaneFitConfig(footprint=Footprint(0.2), method="auto")   # 0.2 m footprint
+    >>> kinect.resolved((158, 165), 0.01).method              # 21 x 21 window: 1.15e7 points
+    'exact'
+    >>> kinect.resolved((511, 534), 0.003).method             # 69 x 69 window: 1.3e9 points
+    'fast'
     """
 
     footprint: Footprint = Footprint()
@@ -159,6 +181,7 @@ class PlaneFitConfig:
     refine_steps: int = 1
     method: str = "exact"
     fast: FastOptions = FastOptions()
+    method_choice: str | None = None
 
     def __post_init__(self):
         if not isinstance(self.footprint, Footprint):
@@ -178,6 +201,8 @@ class PlaneFitConfig:
         positive_int("max_draws_factor", self.max_draws_factor, 1)
         positive_int("refine_steps", self.refine_steps, 1)
         one_of("method", self.method, METHODS)
+        if self.method_choice is not None and not isinstance(self.method_choice, str):
+            raise TypeError(f"method_choice must be a string or None, got {self.method_choice!r}")
         if not isinstance(self.fast, FastOptions):
             raise TypeError(f"fast must be FastOptions, got {type(self.fast).__name__} {self.fast!r}")
         if self.method == "fast" and (self.footprint.shape != "square" or self.roughness != "cell"):
@@ -192,6 +217,35 @@ class PlaneFitConfig:
         return n_trials_for(self.p_success, self.outlier_fraction)
 
     @property
+    def fast_available(self) -> bool:
+        """The fast method fits this footprint and roughness (square, ``"cell"``)."""
+        return self.footprint.shape == "square" and self.roughness == "cell"
+
+    def resolved(self, shape: tuple[int, int], cell_size_m: float) -> "PlaneFitConfig":
+        """This configuration with ``method="auto"`` decided for a ``shape`` map at ``cell_size_m``.
+
+        Exact while ``cells x window cells <= AUTO_EXACT_MAX_POINTS`` or where the fast
+        method does not apply (disk footprint, ``roughness="footprint_max"``), fast
+        above; ``method_choice`` says why. A given method is returned unchanged.
+        """
+        if self.method != "auto":
+            return self
+        side = 2 * self.footprint.half_width(cell_size_m) + 1
+        cells = int(shape[0]) * int(shape[1])
+        work = cells * side * side
+        what = (f"{cells:,} cells x {side} x {side} window = {work:.3g} points")
+        if work <= AUTO_EXACT_MAX_POINTS:
+            return replace(self, method="exact",
+                           method_choice=f"auto: exact LMedS, {what} <= {AUTO_EXACT_MAX_POINTS:.3g}")
+        if not self.fast_available:
+            return replace(self, method="exact",
+                           method_choice=f"auto: exact LMedS, {what}, but the fast method needs a square "
+                                         f"footprint and roughness='cell' (footprint {self.footprint.shape}, "
+                                         f"roughness {self.roughness!r})")
+        return replace(self, method="fast",
+                       method_choice=f"auto: fast method, {what} > {AUTO_EXACT_MAX_POINTS:.3g}")
+
+    @property
     def scale_code(self) -> int:
         """``scale`` as the kernels' code (``core.lmeds.SCALE_*``)."""
         return SCALES[self.scale]
@@ -204,7 +258,9 @@ class PlaneFitConfig:
     def to_record(self) -> dict:
         """The ``parameters.lmeds`` fields of ``result.json`` (names fixed: other tools read them).
 
-        ``n_trials`` is the ``t`` used (eq. 8 or the override).
+        ``n_trials`` is the ``t`` used (eq. 8 or the override); ``method`` is the one
+        that ran (``"auto"`` only before ``resolved``), ``method_requested`` the one asked
+        for, ``method_choice`` why ``auto`` chose (None when the method was given).
         """
         return {"footprint_m": float(self.footprint.size_m), "p_success": self.p_success,
                 "outlier_fraction": self.outlier_fraction, "n_trials": self.trials,
@@ -212,7 +268,9 @@ class PlaneFitConfig:
                 "footprint_shape": self.footprint.shape, "roughness": self.roughness,
                 "gravity": [float(v) for v in self.gravity],
                 "max_draws_factor": self.max_draws_factor, "refine_steps": self.refine_steps,
-                "method": self.method, **self.fast.to_record()}
+                "method": self.method, **self.fast.to_record(),
+                "method_requested": "auto" if self.method_choice else self.method,
+                "method_choice": self.method_choice}
 
 
 @dataclass(frozen=True, eq=False)

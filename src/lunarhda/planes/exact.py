@@ -50,7 +50,9 @@ def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None, *,
                frame: MapFrame | None = None) -> SmoothPlanes:
     """LMedS smooth plane, slope and roughness for every cell (thesis eq. 5-13, numba kernel).
 
-    With ``config.method == "fast"`` this is ``fit_planes_fast``.
+    With ``config.method == "fast"`` this is ``fit_planes_fast``; ``"auto"`` (the
+    default) is decided for this map by ``PlaneFitConfig.resolved`` (the whole map's
+    shape where ``frame`` is given).
 
     Parameters
     ----------
@@ -67,6 +69,8 @@ def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None, *,
     -------
     SmoothPlanes
     """
+    if isinstance(config, PlaneFitConfig) and config.method == "auto" and isinstance(dem, Dem):
+        config = config.resolved(frame.map_shape if frame is not None else dem.shape, dem.cell_size_m)
     if isinstance(config, PlaneFitConfig) and config.method == "fast":
         return fit_planes_fast(dem, config, rng, frame=frame)
     fs = prepare_fit(dem, config, rng)
