@@ -20,14 +20,31 @@ with ``--margin none --noise none``, and with figures. ``--exact`` adds
 ``kinect-native --method exact`` (slow: the reference, not a default).
 
 Measured on the 2-core development machine shared with other jobs (timings swing by
-30-40 % and more; medians of 3, same process, interleaved with main's code), main -> this
-branch:
+30-40 % and more), medians of 3, one bench process driving main's tree and this branch
+interleaved (``--baseline-src`` = ``git archive main src``), seconds:
 
-====================================  ==========  ==========  =======
-case (warm, in-process)               main [s]    branch [s]  ratio
-====================================  ==========  ==========  =======
-see the report of issue 22            (printed by this script)
-====================================  ==========  ==========  =======
+=========================================  =======  ========  =======
+case                                        main     branch    ratio
+=========================================  =======  ========  =======
+level_points kinect, --level estimate        0.857    0.100     8.6x
+level_points kinect, --level auto            0.779    0.100     7.8x
+kinect-1cm, warm                             2.24     1.83      1.2x
+kinect-1cm with figures, warm                6.15     2.96      2.1x
+kinect-native, warm (main: exact 10.9 s)    16.5      2.90      5.7x
+kinect-native, subprocess                   41.7     18.6       2.2x
+10k default --no-figures, warm               0.81     0.75      1.1x
+10k --margin none --noise none, warm         0.18     0.135     1.3x
+10k with figures, warm                       3.21     1.40      2.3x
+10k with figures, subprocess                 5.40     3.61      1.5x
+=========================================  =======  ========  =======
+
+What is left is mostly P(safe) (not touched here): the first P(safe) of a process spends
+15-30 s in ``unresolved._critical_areas_cached`` on the Kinect frame (0.4-1.2 s warm),
+which dominates every Kinect subprocess; the returns' noise estimate
+(``sampling.EmpiricalNoise``, 0.7 of the 0.9 s "regrid" stage) and P(safe) itself
+(0.4-0.6 s) dominate the warm Kinect and 10 k runs. A subprocess pays about 1.9 s of
+imports and numba cache loads (``python -X importtime``: ``lunarhda.pipeline`` 1.8 s, of
+which ``unresolved``'s SciPy imports 0.8 s).
 """
 from __future__ import annotations
 
