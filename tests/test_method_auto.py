@@ -198,15 +198,22 @@ def test_the_exact_estimate_follows_a_timed_probe(monkeypatch):
     monkeypatch.setattr(pipeline.time, "perf_counter", lambda: clock[0])
     monkeypatch.setattr(pipeline, "fit_planes", fake_fit)
     est = pipeline._plane_fit_estimate(dem, cfg)
-    (shape, k, method), = probes
+    (warm, _, _), (shape, k, method) = probes       # a 5 x 5 call loads the kernel, untimed
+    assert warm == (5, 5)
     assert k == 41 and method == "exact" and shape[0] * shape[1] * k * k < 0.02 * 511 * 534 * 67 * 67
     per_point = 0.5 / (shape[0] * shape[1] * k * k)
     assert est == pytest.approx(511 * 534 * (1e-6 + per_point * 67 * 67))
+    # only known cells are fitted by the exact method: a map half unknown, half the time
+    half = np.zeros((511, 534))
+    half[:, 267:] = np.nan
+    assert pipeline._plane_fit_estimate(Dem(half, 0.0031), cfg) == pytest.approx(est / 2)
+    probes.pop()
+    probes.pop()
     # a fit the static figure puts under 2 s is not probed, nor is the fast method
     assert pipeline._plane_fit_estimate(Dem(np.zeros((50, 50)), 0.0031), cfg) < 2.0
     fast = replace(cfg, planes=replace(cfg.planes, method="fast"))
     assert pipeline._plane_fit_estimate(dem, fast) == pipeline.plane_fit_seconds(511 * 534, 67 * 67, "fast")
-    assert len(probes) == 1
+    assert len(probes) == 2
 
 
 # ------------------------------------------------------------------ figures

@@ -702,12 +702,16 @@ def _plane_fit_estimate(dem: Dem, config: "HdaConfig") -> float:
     3-4 x longer than printed. A fit that the static figure puts at 2 s or more is
     preceded by the same fit on a small synthetic map (a window of at most 41 x 41 cells,
     at least 2e6 window points: about 1 % of such a fit) whose time per window point
-    scales the estimate.
+    scales the estimate. The exact method fits the known cells only: they are counted.
     """
     rows, cols = dem.shape
     side = 2 * config.footprint.half_width(dem.cell_size_m) + 1
-    est = plane_fit_seconds(rows * cols, side * side, config.planes.method)
-    if config.planes.method != "exact" or est < 2.0:
+    if config.planes.method != "exact":
+        return plane_fit_seconds(rows * cols, side * side, config.planes.method)
+    # the exact LMedS fits known cells only (the Kinect frame at its own spacing: 46 %)
+    known = int(np.isfinite(dem.z_m).sum())
+    est = plane_fit_seconds(known, side * side, "exact")
+    if est < 2.0:
         return est
     k = min(side, 41)               # probe window, cells a side
     n = max(2 * k + 1, int(math.sqrt(2e6 / (k * k))) + k)
@@ -715,10 +719,12 @@ def _plane_fit_estimate(dem: Dem, config: "HdaConfig") -> float:
     yy, xx = np.mgrid[0:n, 0:n] * dem.cell_size_m
     probe = Dem(0.1 * xx + 0.05 * yy + g.normal(0.0, 0.01 * config.footprint.size_m, (n, n)), dem.cell_size_m)
     pc = replace(config.planes, footprint=Footprint((k - 1) * dem.cell_size_m, config.footprint.shape))
+    # the first call of a process loads the kernel from numba's cache (0.1-1 s): not timed
+    fit_planes(Dem(probe.z_m[:5, :5], dem.cell_size_m), replace(pc, footprint=Footprint(dem.cell_size_m)), 0)
     t0 = time.perf_counter()
     fit_planes(probe, pc, 0)
     per_point = (time.perf_counter() - t0) / (n * n * k * k)
-    return max(est, rows * cols * (1e-6 + per_point * side * side))
+    return max(est, known * (1e-6 + per_point * side * side))
 
 
 def _note(progress, message: str, seconds: float | None = None):
