@@ -188,8 +188,8 @@ def save_figures(out_dir: str, result, *, reference: Dem | None = None, points=N
 
     The overview is drawn once, at ``dpi``, and each panel's PNG is its part of that
     picture (the axes with their title, labels, legend and colour bar): one layout and
-    one rendering instead of one per panel (``benchmarks/bench_cli.py``: 8.3 s -> 1.0 s
-    for the 10 k-point cloud's ten figures).
+    one rendering instead of one per panel (``benchmarks/bench_cli.py``, warm: the 10 k-point
+    cloud's figures 2.4 s -> 0.65 s, the Kinect frame's 3.9 s -> 1.1 s).
     """
     panels = _panels(result, reference, points, safe_zone)
     fig, cells = _overview(result, panels)
