@@ -444,3 +444,24 @@ def test_cli_sensor_position_gives_incidence_aware_noise(carpet_cloud, tmp_path)
                  "--range-sigma", "0.02"])
     rec = json.loads((out / "result.json").read_text())
     assert code in (0, 3) and rec["uncertainty"]["noise"].startswith("sensor position")
+
+
+@pytest.mark.parametrize("fp,lander", [(5.0, "thesis"), (0.3, "quadrotor")])
+def test_critical_areas_agree_with_the_raster_oracle_to_its_resolution(fp, lander):
+    # the fast form (smallest breaking diameter per cell, exact distances) against the
+    # diameter-by-diameter raster test with distance transforms: they differ by the
+    # raster's band (one cell around the breaking set), the exact form never smaller
+    from lunarhda.lander import get_lander
+    from lunarhda.unresolved import _critical_areas_cached, _critical_areas_loop, _critical_grid, _rules
+
+    shape = "disk" if lander == "quadrotor" else "square"
+    r = _rules(Footprint(fp, shape), HazardThresholds(), get_lander(lander),
+               tuple(float(o) for o in np.deg2rad([0.0, 20.0, 45.0])))
+    dg = tuple(float(d) for d in D_PLANT)
+    fast = _critical_areas_cached.__wrapped__(r, 0.5, dg)
+    slow = _critical_areas_loop(r, 0.5, dg)
+    step, n = _critical_grid(r, dg)
+    band = step * 2 * np.pi * (n * step)          # a cell around the raster's outer circle
+    assert np.all(np.abs(fast - slow) <= band)
+    assert np.all(fast >= slow - 0.1 * band)
+    assert np.all(np.diff(fast, axis=-1) >= 0)    # grows with the rock

@@ -305,15 +305,10 @@ class _NoFootprint:
 TILT_LEVELS = 4
 
 
-@lru_cache(maxsize=16)
-def _critical_areas_cached(rules: _Rules, aspect: float, dgrid: tuple) -> np.ndarray:
-    D_g = np.asarray(dgrid)
-    ext = max(rules.footprint_half_m * (math.sqrt(2.0) if not rules.footprint_disk else 1.0),
-              rules.body_radius_m, max(math.hypot(*p) for o in rules.pad_xy_m for p in o) + rules.pad_radius_m)
-    step = ext / 60.0
-    reach = 0.5 * D_g
-    half = ext + reach.max()
-    n = int(math.ceil(half / step))
+def _critical_raster(rules: _Rules, dgrid: tuple):
+    """The oracle's raster: cell size, coordinates and the distance maps (m) to the
+    footprint and to the body."""
+    step, n = _critical_grid(rules, dgrid)
     u = step * np.arange(-n, n + 1)
     X, Y = np.meshgrid(u, u)
     if rules.footprint_disk:
@@ -321,28 +316,76 @@ def _critical_areas_cached(rules: _Rules, aspect: float, dgrid: tuple) -> np.nda
     else:
         fp = (np.abs(X) <= rules.footprint_half_m) & (np.abs(Y) <= rules.footprint_half_m)
     body = np.hypot(X, Y) <= rules.body_radius_m
+    return step, X, Y, _dist_to(fp, step), _dist_to(body, step)
 
-    def dist_to(region):
-        return ndimage.distance_transform_edt(~region) * step
 
-    d_fp, d_body = dist_to(fp), dist_to(body)
+def _dist_to(region: np.ndarray, step: float) -> np.ndarray:
+    return ndimage.distance_transform_edt(~region) * step
+
+
+def _pad_distance(rules: _Rules, pads, X, Y, step) -> np.ndarray:
+    pad = np.zeros(X.shape, dtype=bool)
+    for px, py in pads:
+        pad |= np.hypot(X - px, Y - py) <= rules.pad_radius_m
+    return _dist_to(pad, step)
+
+
+@lru_cache(maxsize=16)
+def _critical_areas_cached(rules: _Rules, aspect: float, dgrid: tuple) -> np.ndarray:
+    """``critical_areas`` by the smallest breaking diameter of every raster cell.
+
+    A rock of diameter D and height ``aspect D`` centred at distance d from a region
+    breaks a rule of height h there when ``aspect D > h`` and ``d <= (D / 2) sqrt(1 - (h /
+    (aspect D))^2)``, that is when ``D >= sqrt(4 d^2 + (h / aspect)^2)`` (strictly above
+    ``h / aspect``): the hit set grows with D. So each cell has one smallest breaking
+    diameter (the least over the footprint, body and pad rules), and ``A(D)`` counts the
+    cells whose diameter is at most D (``core.unresolved.critical_counts``, one pass over
+    the raster per orientation, with exact distances to the regions). The oracle,
+    ``_critical_areas_loop``, tests the raster diameter by diameter with distance
+    transforms: the two agree to the raster's resolution (tests/test_unresolved.py), and
+    this one is 20-40x faster on a small lander, whose raster is finest.
+    """
+    from .core import unresolved as _k
+
+    D_g = np.asarray(dgrid, dtype=np.float64)
+    step, n = _critical_grid(rules, dgrid)
+    u = step * np.arange(-n, n + 1, dtype=np.float64)
+    pads = np.asarray(rules.pad_xy_m, dtype=np.float64).reshape(len(rules.pad_xy_m), -1, 2)
+    lo_pad = np.array([rules.pad_rise_m * max(1.0 - (li + 1) / TILT_LEVELS, 0.25) for li in range(TILT_LEVELS)])
+    counts = _k.critical_counts(u, rules.footprint_half_m, rules.footprint_disk, rules.body_radius_m, pads,
+                             rules.pad_radius_m, rules.roughness_m / aspect, rules.clearance_m / aspect,
+                             lo_pad / aspect, D_g)
+    out = counts * (step * step)
+    out.setflags(write=False)
+    return out
+
+
+def _critical_grid(rules: _Rules, dgrid: tuple) -> tuple[float, int]:
+    """The critical-area raster: its cell (m) and half-width (cells)."""
+    ext = max(rules.footprint_half_m * (math.sqrt(2.0) if not rules.footprint_disk else 1.0),
+              rules.body_radius_m, max(math.hypot(*p) for o in rules.pad_xy_m for p in o) + rules.pad_radius_m)
+    step = ext / 60.0
+    return step, int(math.ceil((ext + 0.5 * max(dgrid)) / step))
+
+
+def _critical_areas_loop(rules: _Rules, aspect: float, dgrid: tuple) -> np.ndarray:
+    """The rasterised rule tested diameter by diameter (the oracle of ``_critical_areas_cached``)."""
+    D_g = np.asarray(dgrid)
+    step, X, Y, d_fp, d_body = _critical_raster(rules, dgrid)
+    reach = 0.5 * D_g
     H = aspect * D_g
     out = np.zeros((len(rules.pad_xy_m), TILT_LEVELS, D_g.size))
     for oi, pads in enumerate(rules.pad_xy_m):
-        pad = np.zeros_like(fp)
-        for px, py in pads:
-            pad |= np.hypot(X - px, Y - py) <= rules.pad_radius_m
-        d_pad = dist_to(pad)
+        d_pad = _pad_distance(rules, pads, X, Y, step)
         for li in range(TILT_LEVELS):
             f = (li + 1) / TILT_LEVELS
             h_pad = rules.pad_rise_m * max(1.0 - f, 0.25)
             for di in range(D_g.size):
-                hit = np.zeros_like(fp)
+                hit = np.zeros(X.shape, dtype=bool)
                 for dmap, h in ((d_fp, rules.roughness_m), (d_body, rules.clearance_m), (d_pad, h_pad)):
                     if H[di] > h:
                         hit |= dmap <= reach[di] * math.sqrt(1.0 - (h / H[di]) ** 2)
                 out[oi, li, di] = hit.sum() * step * step
-    out.setflags(write=False)
     return out
 
 

@@ -348,3 +348,75 @@ def local_posterior(N, N_neg, a_c, e_rock, p_det, lw, dens, Aot, o_idx, t_idx, b
             else:
                 pu_out[r, c] = pu
                 p_out[r, c] = pu * (1.0 - sq / sd) ** nu
+
+
+@njit
+def _smallest_breaking(d: float, lo: float) -> float:
+    """The least rock diameter that breaks a rule at distance ``d`` from its region, for a
+    rule whose rocks must exceed diameter ``lo`` (height / aspect): ``sqrt(4 d^2 + lo^2)``,
+    strictly above ``lo`` when ``d`` is 0 (``unresolved._critical_areas_cached``)."""
+    if d > 0.0:
+        return math.sqrt(4.0 * d * d + lo * lo)
+    return lo * (1.0 + 1e-15) + 1e-300
+
+
+@njit(parallel=True)
+def critical_counts(u: np.ndarray, footprint_half_m: float, footprint_disk: bool, body_radius_m: float,
+                    pads: np.ndarray, pad_radius_m: float, lo_fp: float, lo_body: float, lo_pad: np.ndarray,
+                    D: np.ndarray) -> np.ndarray:
+    """Cells of the raster ``u x u`` (m) where a rock of each diameter of ``D`` breaks a rule:
+    its smallest breaking diameter (``_smallest_breaking``) over the footprint, the body and
+    the pads of each orientation and tilt level, binned on ``D`` and accumulated.
+
+    Distances to the regions are exact (a square or disc footprint, the body disc, the pad
+    discs), not a raster's distance transform.
+
+    Parameters
+    ----------
+    u : (G,) float array, m
+    pads : (O, legs, 2) float array, m
+    lo_fp, lo_body : float, m
+        Height over aspect of the roughness and clearance rules.
+    lo_pad : (L,) float array, m
+        The pad rule's, per tilt level.
+    D : (K,) float array, m, increasing
+
+    Returns
+    -------
+    (O, L, K) int64 array: cells breaking a rule for a rock of ``D[k]``
+    """
+    O = pads.shape[0]
+    legs = pads.shape[1]
+    L = lo_pad.shape[0]
+    K = D.shape[0]
+    G = u.shape[0]
+    out = np.zeros((O, L, K), dtype=np.int64)
+    for oi in prange(O):
+        cnt = np.zeros((L, K + 1), dtype=np.int64)
+        for iy in range(G):
+            y = u[iy]
+            for ix in range(G):
+                x = u[ix]
+                if footprint_disk:
+                    d_fp = max(math.sqrt(x * x + y * y) - footprint_half_m, 0.0)
+                else:
+                    ex = max(abs(x) - footprint_half_m, 0.0)
+                    ey = max(abs(y) - footprint_half_m, 0.0)
+                    d_fp = math.sqrt(ex * ex + ey * ey)
+                d_b = max(math.sqrt(x * x + y * y) - body_radius_m, 0.0)
+                k_fix = min(_smallest_breaking(d_fp, lo_fp), _smallest_breaking(d_b, lo_body))
+                d_p = np.inf
+                for g in range(legs):
+                    dx = x - pads[oi, g, 0]
+                    dy = y - pads[oi, g, 1]
+                    d_p = min(d_p, max(math.sqrt(dx * dx + dy * dy) - pad_radius_m, 0.0))
+                for li in range(L):
+                    k = min(k_fix, _smallest_breaking(d_p, lo_pad[li]))
+                    b = np.searchsorted(D, k)          # the first diameter at least k
+                    cnt[li, b] += 1
+        for li in range(L):
+            acc = 0
+            for b in range(K):
+                acc += cnt[li, b]
+                out[oi, li, b] = acc
+    return out
