@@ -292,7 +292,7 @@ def test_sigterm_during_designate_is_one_line_and_leaves_nothing(tmp_path):
 
     rng = np.random.default_rng(0)
     write_geotiff(str(tmp_path / "dem.tif"), Dem(rng.normal(0, 0.02, (600, 600)), 0.1))
-    proc = _start(["designate", tmp_path / "dem.tif", "--out", tmp_path / "out", "--no-figures"])
+    proc = _start(["designate", tmp_path / "dem.tif", "--out", tmp_path / "out", "--no-figures", "--method", "exact"])
     _wait_for_line(proc, "fitting smooth planes")
     assert _terminate(proc) == ["lunarhda: terminated (SIGTERM)"]
     assert sorted(os.listdir(tmp_path)) == ["dem.tif"]

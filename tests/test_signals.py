@@ -53,7 +53,8 @@ def test_sigint_during_the_plane_fit(tmp_path):
     rng = np.random.default_rng(0)
     dem = tmp_path / "dem.tif"
     write_geotiff(str(dem), Dem(rng.normal(0, 0.02, (600, 600)), 0.1))
-    proc = subprocess.Popen([EXE, "designate", str(dem), "--out", str(tmp_path / "out"), "--no-figures"],
+    proc = subprocess.Popen([EXE, "designate", str(dem), "--out", str(tmp_path / "out"), "--no-figures",
+                             "--method", "exact"],          # (--method auto would take the fast fit here)
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     before = _wait_for_line(proc, "fitting smooth planes")
     time.sleep(0.5)                      # well inside the kernel

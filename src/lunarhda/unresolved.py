@@ -96,7 +96,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy import ndimage, optimize, signal, special
+from scipy import ndimage, special    # signal and optimize on use: 0.4 s of every command's start
 
 from ._validate import in_range, non_negative, one_of, positive
 
@@ -498,6 +498,8 @@ def _window_sum(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     """Sums of ``a`` over ``kernel`` centred on each cell (zero outside); FFT for large kernels."""
     if kernel.size <= 81:
         return ndimage.convolve(a, kernel, mode="constant", cval=0.0)
+    from scipy import signal
+
     return signal.fftconvolve(a, kernel, mode="same")
 
 
@@ -562,6 +564,8 @@ def _zinb_fit(N: np.ndarray, N_neg: np.ndarray, a_c: np.ndarray, e: np.ndarray,
     m0 = max(float(np.average(np.maximum(Ng - nng, 0), weights=mult))
              / max(float(np.average(eg, weights=mult)), 1e-9), 0.05)
     frac0 = float(np.sum(mult[Ng == 0]) / np.sum(mult))
+    from scipy import optimize
+
     best = None
     for p0 in ((min(max(0.5 * frac0, 0.01), 0.5),) if zero_inflated else (0.5,)):
         for a0 in (0.5, 5.0, 50.0):
