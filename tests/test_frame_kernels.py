@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from lunarhda.core.sampling import grid_knn, local_plane_fit
 from lunarhda.core.threads import SMALL_GRID_CELLS, kernel_threads
-from lunarhda.sampling import local_plane_fit_reference, nearest_neighbours
+from lunarhda.sampling import knn_buckets, local_plane_fit_reference, nearest_neighbours
 
 pytestmark = pytest.mark.kernels
 
@@ -25,7 +25,8 @@ def _clouds():
 @pytest.mark.parametrize("name,xy", list(_clouds()), ids=[n for n, _ in _clouds()])
 def test_grid_knn_finds_the_tree_s_neighbours(name, xy):
     k = 12
-    d, i = grid_knn(np.ascontiguousarray(xy), k)
+    xy = np.ascontiguousarray(xy)
+    d, i = grid_knn(xy, k, *knn_buckets(xy)[:-1])       # the grid search, whatever the clustering
     td, ti = cKDTree(xy).query(xy, k + 1)
     assert np.array_equal(i[:, 0], np.arange(xy.shape[0]))          # the point itself first
     np.testing.assert_array_equal(d, td)                             # the same distances, in order

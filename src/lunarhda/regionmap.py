@@ -1395,7 +1395,7 @@ def _scan_fills(path: str, grid: _Grid):
     from rasterio.windows import Window
 
     from .io.fills import FillScan, check_known
-    from .io.registry import MAX_ELEVATION_M
+    from .io.registry import check_elevations
 
     import rasterio
 
@@ -1421,9 +1421,7 @@ def _scan_fills(path: str, grid: _Grid):
         with np.errstate(over="ignore", invalid="ignore"):   # a value its scale overflows is unknown
             ext = max([e for v in (scan.lo, scan.hi)
                        if math.isfinite(e := abs(v * grid.scale + grid.offset) * grid.z_unit_m)], default=0.0)
-        if ext > MAX_ELEVATION_M:
-            raise InputError(f"{path}: elevations up to {ext:.3g} m are implausible (an undeclared nodata "
-                             "value, or wrong units?)")
+        check_elevations(ext, path)
 
 
 def _open_input(path, config: RegionMapConfig) -> tuple[_Grid, dict]:

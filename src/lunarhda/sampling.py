@@ -755,6 +755,21 @@ def local_plane_fit_reference(pts: np.ndarray, idx: np.ndarray, k: int, good: np
 KNN_MAX_BUCKET = 48
 
 
+def knn_buckets(xy: np.ndarray):
+    """The bucket grid of ``core.sampling.grid_knn`` for ``xy`` (about two points a
+    bucket): ``(x0, y0, h, nx, ny, most points in one bucket)``, or None when the points
+    span no area."""
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    h = math.sqrt(max(float(np.prod(hi - lo)), 1e-300) / xy.shape[0] * 2.0)
+    if not (h > 0 and np.all(hi > lo)):
+        return None
+    nx, ny = (min(int(v) + 1, 1 << 15) for v in (hi - lo) / h)
+    h = max((hi[0] - lo[0]) / nx, (hi[1] - lo[1]) / ny) * (1.0 + 1e-12)
+    ij = np.minimum(((xy - lo) / h).astype(np.int64), [nx - 1, ny - 1])
+    most = int(np.bincount(ij[:, 1] * nx + ij[:, 0]).max())
+    return float(lo[0]), float(lo[1]), float(h), int(nx), int(ny), most
+
+
 def nearest_neighbours(xy: np.ndarray, k: int):
     """The ``k`` nearest other points of each point in the plane: ``(dist, idx)``, both
     ``(N, k + 1)``, column 0 the point itself (``core.sampling.grid_knn``).
@@ -764,15 +779,9 @@ def nearest_neighbours(xy: np.ndarray, k: int):
     more than ``KNN_MAX_BUCKET``) the k-d tree (``scipy.spatial.cKDTree``) answers instead.
     """
     xy = np.ascontiguousarray(xy, dtype=np.float64)
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
-    n = xy.shape[0]
-    h = math.sqrt(max(float(np.prod(hi - lo)), 1e-300) / n * 2.0)
-    if h > 0 and np.all(hi > lo):
-        nx, ny = (min(int(v) + 1, 1 << 15) for v in (hi - lo) / h)
-        h = max((hi[0] - lo[0]) / nx, (hi[1] - lo[1]) / ny) * (1.0 + 1e-12)
-        ij = np.minimum(((xy - lo) / h).astype(np.int64), [nx - 1, ny - 1])
-        if np.bincount(ij[:, 1] * nx + ij[:, 0]).max() <= KNN_MAX_BUCKET:
-            return grid_knn(xy, int(k))
+    buckets = knn_buckets(xy)
+    if buckets is not None and buckets[-1] <= KNN_MAX_BUCKET:
+        return grid_knn(xy, int(k), *buckets[:-1])
     from scipy.spatial import cKDTree
 
     dist, idx = cKDTree(xy).query(xy, int(k) + 1)

@@ -233,7 +233,7 @@ def _bucket(xy: np.ndarray, h: float, x0: float, y0: float, nx: int, ny: int):
 
 
 @njit(parallel=True)
-def grid_knn(xy: np.ndarray, k: int):
+def grid_knn(xy: np.ndarray, k: int, x0: float, y0: float, h: float, nx: int, ny: int):
     """The ``k`` nearest other points of every point in the plane (exact), by a bucket
     grid searched ring by ring; column 0 is the point itself (distance 0), then its
     neighbours nearest first (ties: the smaller index first).
@@ -246,6 +246,9 @@ def grid_knn(xy: np.ndarray, k: int):
     ----------
     xy : (N, 2) float array, m (N > k)
     k : int
+    x0, y0, h : float, m
+        The buckets: lower corner and side; ``nx x ny`` of them cover every point
+        (``sampling.nearest_neighbours`` chooses them).
 
     Returns
     -------
@@ -253,24 +256,6 @@ def grid_knn(xy: np.ndarray, k: int):
     idx : (N, k + 1) int64 array
     """
     n = xy.shape[0]
-    x0 = xy[0, 0]
-    x1 = x0
-    y0 = xy[0, 1]
-    y1 = y0
-    for i in range(n):
-        x0 = min(x0, xy[i, 0])
-        x1 = max(x1, xy[i, 0])
-        y0 = min(y0, xy[i, 1])
-        y1 = max(y1, xy[i, 1])
-    area = max((x1 - x0) * (y1 - y0), 1e-300)
-    h = math.sqrt(area / n * 2.0)                       # about two points a cell
-    if not h > 0.0:
-        h = max(x1 - x0, y1 - y0, 1e-300)
-    nx = min(int((x1 - x0) / h) + 1, 1 << 15)
-    ny = min(int((y1 - y0) / h) + 1, 1 << 15)
-    h = max((x1 - x0) / nx, (y1 - y0) / ny) * (1.0 + 1e-12)
-    if not h > 0.0:
-        h = 1.0
     cell, start, order = _bucket(xy, h, x0, y0, nx, ny)
     dist = np.empty((n, k + 1))
     idx = np.empty((n, k + 1), dtype=np.int64)

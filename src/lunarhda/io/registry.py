@@ -89,8 +89,13 @@ def check_plausible_dem(dem: Dem, path: str):
     """Refuse a DEM with no known cell, or with elevations no planetary map can hold."""
     z = dem.z_m[np.isfinite(dem.z_m)]
     check_known(z.size, dem.z_m.size, path)
-    if z.size and float(np.max(np.abs(z))) > MAX_ELEVATION_M:
-        raise InputError(f"{path}: elevations up to {float(np.max(np.abs(z))):.3g} m are implausible "
+    check_elevations(float(np.max(np.abs(z))) if z.size else 0.0, path)
+
+
+def check_elevations(max_abs_m: float, path: str):
+    """Refuse elevations no planetary map can hold (one rule for ``read_dem`` and ``map``)."""
+    if max_abs_m > MAX_ELEVATION_M:
+        raise InputError(f"{path}: elevations up to {max_abs_m:.3g} m are implausible "
                          "(an undeclared nodata value: declare it with --nodata V; or wrong units?)")
 
 
