@@ -972,7 +972,11 @@ def cmd_montecarlo(a) -> int:
             lines.append(f"{t:<19}{st:<26}{100 * v['safe_probability']:>8.0f}{v['rmse_m']:>8.1f}"
                          f"{100 * v['true_safe_rate']:>13.0f}{100 * v['lander_true_safe_rate']:>10.0f}"
                          f"{100 * v['n_no_safe_site'] / v['n']:>11.0f}")
-    lines.append(f"report: {os.path.join(os.path.abspath(a.out), 'report.md')} (and report.html)")
+    from .viewer import view_hook
+
+    for w in view_hook(a.out):          # beside the report's figures
+        _warn(w)
+    lines.append(f"report: {os.path.join(os.path.abspath(a.out), 'report.md')} (and report.html, view.html)")
     _emit("\n".join(lines))
     return EXIT_OK
 
@@ -1244,6 +1248,10 @@ def cmd_map(a) -> int:
                         if os.path.isdir(parts) else "")
     for n in res.record.get("notes", ()):
         _note(n)
+    from .viewer import view_hook
+
+    for w in view_hook(res.out_dir):    # beside quicklook.png
+        _warn(w)
     rows, cols = res.shape
     lines = [f"lunarhda map: {rows} x {cols} cells at {res.cell_size_m:g} m in "
              f"{time.perf_counter() - t0:.1f} s ({res.tiles_computed} tiles computed, "
@@ -1336,6 +1344,7 @@ def cmd_descent(a) -> int:
     from .io import OutputDir, write_json, write_text
     from .io.writers import nan_to_none
     from .scenarios import ALL_SCENARIOS, SCENARIOS
+    from .viewer import VIEW_NAME, view_hook
 
     if a.all and a.terrain:
         raise UsageError("give either --all or --terrain, not both")
@@ -1416,8 +1425,11 @@ def cmd_descent(a) -> int:
             from .descentplots import descent_figures
 
             files += descent_figures(stage.path, res, dem)
-        rec["files"] = sorted(files + ["result.json"])
+        rec["files"] = sorted(files + ["result.json"] + ([] if a.no_figures else [VIEW_NAME]))
         write_json(stage.file("result.json"), rec)
+        if not a.no_figures:
+            for w in view_hook(stage.path, rec, stage.file("result.json")):
+                _warn(w)
     ft = rec["frame_time"]
     final = res.frames[-1]
     code = EXIT_OK if final.status == "ok" else EXIT_NO_SAFE_SITE
@@ -1443,6 +1455,23 @@ def cmd_descent(a) -> int:
              f"wrote {len(rec['files'])} files to {os.path.abspath(a.out)}"]
     _emit("\n".join(lines))
     return code
+
+
+# ---------------------------------------------------------------- lunarhda view (issue 24)
+
+def cmd_view(a) -> int:
+    from .viewer import write_view
+
+    out = a.out
+    if out is not None:
+        if not out.strip() or os.path.isdir(out) or out.endswith(os.sep):
+            raise UsageError(f"--out must name a file (the HTML page), got {out!r}")
+        parent = os.path.dirname(os.path.abspath(out))
+        if not os.path.isdir(parent):
+            raise UsageError(f"--out {out}: the directory {parent} does not exist; create it or choose another --out")
+    path = write_view(a.result_dir, out)
+    _emit(f"wrote {os.path.abspath(path)}")
+    return EXIT_OK
 
 
 # ------------------------------------------------------------------ parser
@@ -1604,6 +1633,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_map_parser(sub)
     _add_descent_parser(sub)
+    v = sub.add_parser("view", help="one self-contained HTML page of a result directory: its maps as layers, "
+                                    "its sites with P(safe), slope, roughness and distance to hazard",
+                       epilog=EPILOG)
+    v.add_argument("result_dir", metavar="RESULT_DIR",
+                   help="the --out directory of a designate, demo, map, descent or montecarlo run")
+    v.add_argument("--out", default=None, metavar="FILE", help="the page (default RESULT_DIR/view.html)")
+    _add_common(v)
+    v.set_defaults(func=cmd_view)
     w = sub.add_parser("warmup", help="compile the numba kernels of the commands into the cache once "
                                       "(make demo runs it); a second run only checks", epilog=EPILOG)
     w.add_argument("commands", nargs="*", metavar="COMMAND",

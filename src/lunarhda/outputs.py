@@ -16,6 +16,7 @@ from .io import OutputDir, write_geotiff, write_json, write_npy
 from .io.errors import MissingExtraError
 from .io.geojson import target_features, write_vectors
 from .io.geotiff import UNIT_1, UNIT_DEG, UNIT_M
+from .viewer import VIEW_NAME, view_hook
 
 __all__ = ["MAPS", "PSAFE_MAPS", "write_maps", "write_outputs"]
 
@@ -158,7 +159,11 @@ def write_outputs(res, out: str, *, figures: bool = True, inputs=(), command: st
             else:
                 files += save_figures(stage.path, res, reference=reference, points=points, safe_zone=safe_zone)
         files.append("result.json")
+        if figures:
+            files.append(VIEW_NAME)
         record["files"] = sorted(files)
         write_json(stage.file("result.json"), record)
+        if figures:    # the page reads the result set it shows: written last
+            view_hook(stage.path, record, stage.file("result.json"))
     return record["files"], record
 
