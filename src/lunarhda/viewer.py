@@ -409,6 +409,9 @@ def load_result(result_dir: str) -> dict:
         names = rec.get("files") or sorted(os.listdir(d))
         _need(d, [n for n in names if n.endswith(".tif")], "designate")
         return _designate(d, rec, names)
+    if os.path.exists(os.path.join(d, "runs.json")) and os.path.exists(os.path.join(d, "summary.json")):
+        raise ViewerInputError(f"{d} holds a descent campaign: a table of runs, no maps or sites to show; view one "
+                               "descent instead (lunarhda descent --terrain NAME --out DIR writes its view.html)")
     entries = sorted(os.listdir(d))
     raise ViewerInputError(f"{d} holds no lunarhda result (no result.json, regionmap.json or campaign.json; "
                            f"{len(entries)} entries); give the --out directory of a designate, map, descent or "

@@ -49,6 +49,11 @@
       ctx.lineWidth = 1.5;
       ctx.fill();
       ctx.stroke();
+      if (s.label.length <= 4) {          // the ranks of a map's sites
+        ctx.fillStyle = "#000";
+        ctx.font = "bold 11px sans-serif";
+        ctx.fillText(s.label.slice(1), p[0] + 7, p[1] - 6);
+      }
     });
   }
   function colourbar() {
