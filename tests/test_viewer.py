@@ -16,7 +16,7 @@ import pytest
 from lunarhda.io import write_geotiff
 from lunarhda.terrain import Dem
 from lunarhda.viewer import (MAX_SIDE_PX, VIEW_NAME, ViewerInputError, build_page, colourise, downsample,
-                             encode_png, load_result, ramp, write_view)
+                             encode_png, load_result, palette, quantise, ramp, write_view)
 from test_contract import _run, check
 
 DOCS = os.path.join(os.path.dirname(__file__), "..", "docs")
@@ -29,9 +29,12 @@ def test_png_decodes_to_the_pixels_written():
     import io
 
     rng = np.random.default_rng(1)
-    rgba = rng.integers(0, 256, (37, 53, 4), dtype=np.uint8)
-    got = np.asarray(Image.open(io.BytesIO(encode_png(rgba))).convert("RGBA"))
-    assert got.shape == rgba.shape and np.array_equal(got, rgba)
+    v = rng.normal(size=(37, 53))
+    v[rng.random(v.shape) < 0.2] = np.nan
+    png = encode_png(quantise(v, -1.0, 1.0), palette("viridis"))
+    got = np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+    assert got.shape == (37, 53, 4) and np.array_equal(got, colourise(v, -1.0, 1.0, "viridis"))
+    assert (got[..., 3] == 0).sum() == np.isnan(v).sum()
 
 
 def test_viridis_ramp_follows_matplotlib():
@@ -46,10 +49,10 @@ def test_viridis_ramp_follows_matplotlib():
 def test_colourise_makes_nodata_transparent_and_clips():
     v = np.array([[np.nan, -5.0, 0.0], [0.5, 1.0, 7.0]])
     out = colourise(v, 0.0, 1.0, "safety")
-    lut = ramp("safety")
+    lut = ramp("safety", 255)
     assert out[0, 0, 3] == 0 and (out[..., 3].ravel()[1:] == 255).all()
-    assert np.array_equal(out[0, 1, :3], lut[0]) and np.array_equal(out[1, 2, :3], lut[255])
-    assert np.array_equal(out[1, 0, :3], lut[128])
+    assert np.array_equal(out[0, 1, :3], lut[0]) and np.array_equal(out[1, 2, :3], lut[254])
+    assert np.array_equal(out[1, 0, :3], lut[127]) and np.array_equal(out[1, 1, :3], lut[254])
 
 
 def _downsample_reference(z, k):

@@ -62,40 +62,54 @@ class ViewerInputError(ValueError):
 
 # --------------------------------------------------------------------------- rendering
 
-def ramp(name: str) -> np.ndarray:
-    """(256, 3) uint8 colours of ``RAMPS[name]``."""
+def ramp(name: str, n: int = 256) -> np.ndarray:
+    """(n, 3) uint8 colours of ``RAMPS[name]``."""
     anchors = np.array([[int(c[i:i + 2], 16) for i in (1, 3, 5)] for c in RAMPS[name]], float)
-    t = np.linspace(0.0, len(anchors) - 1.0, 256)
+    t = np.linspace(0.0, len(anchors) - 1.0, n)
     i = np.minimum(t.astype(int), len(anchors) - 2)
     f = (t - i)[:, None]
     return np.rint(anchors[i] * (1 - f) + anchors[i + 1] * f).astype(np.uint8)
 
 
-def encode_png(rgba: np.ndarray) -> bytes:
-    """An 8-bit RGBA PNG of an (rows, cols, 4) uint8 array (row 0 on top)."""
-    rgba = np.ascontiguousarray(rgba, dtype=np.uint8)
-    h, w, c = rgba.shape
-    if c != 4:
-        raise ValueError(f"encode_png takes (rows, cols, 4) RGBA, got {rgba.shape}")
-    raw = np.concatenate([np.zeros((h, 1), np.uint8), rgba.reshape(h, 4 * w)], axis=1).tobytes()
+def palette(ramp_name: str) -> np.ndarray:
+    """(256, 4) uint8 RGBA: entry 0 transparent (nodata), 1..255 the ramp from low to high."""
+    out = np.zeros((256, 4), np.uint8)
+    out[1:, :3] = ramp(ramp_name, 255)
+    out[1:, 3] = 255
+    return out
+
+
+def quantise(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+    """uint8 palette indices: 0 where ``values`` is NaN, else 1..255 over ``[vmin, vmax]``
+    (clipped)."""
+    v = np.asarray(values, float)
+    ok = np.isfinite(v)
+    span = vmax - vmin if vmax > vmin else 1.0
+    idx = 1 + np.clip(np.rint((np.where(ok, v, vmin) - vmin) / span * 254.0), 0, 254)
+    return np.where(ok, idx, 0).astype(np.uint8)
+
+
+def colourise(values: np.ndarray, vmin: float, vmax: float, ramp_name: str) -> np.ndarray:
+    """(rows, cols, 4) uint8 RGBA the page shows for ``values``; NaN transparent."""
+    return palette(ramp_name)[quantise(values, vmin, vmax)]
+
+
+def encode_png(index: np.ndarray, rgba_palette: np.ndarray) -> bytes:
+    """An 8-bit indexed-colour PNG (with transparency) of (rows, cols) uint8 palette indices
+    (row 0 on top) and a (256, 4) RGBA palette: a quarter of RGBA's raw bytes."""
+    index = np.ascontiguousarray(index, dtype=np.uint8)
+    if index.ndim != 2:
+        raise ValueError(f"encode_png takes (rows, cols) palette indices, got shape {index.shape}")
+    h, w = index.shape
+    raw = np.concatenate([np.zeros((h, 1), np.uint8), index], axis=1).tobytes()   # filter 0 per row
 
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 6, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
-
-
-def colourise(values: np.ndarray, vmin: float, vmax: float, ramp_name: str) -> np.ndarray:
-    """(rows, cols, 4) uint8: ``values`` through the ramp over ``[vmin, vmax]``; NaN transparent."""
-    v = np.asarray(values, float)
-    ok = np.isfinite(v)
-    span = vmax - vmin if vmax > vmin else 1.0
-    idx = np.clip(np.rint((np.where(ok, v, vmin) - vmin) / span * 255.0), 0, 255).astype(np.intp)
-    out = np.zeros(v.shape + (4,), np.uint8)
-    out[..., :3] = ramp(ramp_name)[idx]
-    out[..., 3] = np.where(ok, 255, 0)
-    return out
+    pal = np.ascontiguousarray(rgba_palette, dtype=np.uint8)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 3, 0, 0, 0))
+            + chunk(b"PLTE", pal[:, :3].tobytes()) + chunk(b"tRNS", pal[:, 3].tobytes())
+            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
 
 
 def _data_uri(png: bytes) -> str:
@@ -126,10 +140,11 @@ def make_layer(name: str, title: str, values: np.ndarray, bounds, units: str = "
     values = np.asarray(values, float)
     values = downsample(values, MAX_SIDE_PX)
     ramp_name, lo, hi = _style(name, values)
-    bar = colourise(np.linspace(lo, hi, 256)[None, :].repeat(10, 0), lo, hi, ramp_name)
+    pal = palette(ramp_name)
+    bar = np.arange(1, 256, dtype=np.uint8)[None, :].repeat(10, 0)
     return {"name": name, "title": title, "units": units, "bounds": [float(b) for b in bounds],
             "shape": list(values.shape), "vmin": lo, "vmax": hi,
-            "png": _data_uri(encode_png(colourise(values, lo, hi, ramp_name))), "colourbar": _data_uri(encode_png(bar))}
+            "png": _data_uri(encode_png(quantise(values, lo, hi), pal)), "colourbar": _data_uri(encode_png(bar, pal))}
 
 
 def downsample(values: np.ndarray, max_side: int) -> np.ndarray:
