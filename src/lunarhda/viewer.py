@@ -281,6 +281,10 @@ def _designate(d: str, rec: dict, names) -> dict:
     t = rec.get("target_m") or rec.get("target")
     if rec.get("status") == "ok" and isinstance(t, dict) and _num(t.get("x")) is not None:
         dist = _hazard_distance_m(d, rec, float(t["x"]), float(t["y"]))
+        p = rec.get("parameters", {})
+        if dist:     # the declared tolerances: a margin's per-cell derated thresholds are not written
+            dist["distance_rule"] = (f"to the nearest cell with slope > {p.get('slope_tolerance_deg')} deg or "
+                                     f"roughness > {p.get('roughness_tolerance_m')} m")
         sites.append(_site("target", t["x"], t["y"], p_safe=rec.get("p_safe"), slope_deg=rec.get("slope_deg"),
                            roughness_m=rec.get("roughness_m"), cost=rec.get("cost"), **dist))
     crs = (rec.get("crs") or {}).get("name", "") if isinstance(rec.get("crs"), dict) else ""
