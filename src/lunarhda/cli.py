@@ -899,6 +899,37 @@ def cmd_designate(a) -> int:
     return _status_code(res)
 
 
+def _montecarlo_algorithm(a, specs):
+    """``(thesis, margins, noise, min_psafe, strategies)`` of a campaign (README, "Monte Carlo").
+
+    On the thesis's terrains only, with none of ``--margins``, ``--noise`` and
+    ``--min-psafe`` given, every run is designated by the thesis's algorithm (margin none,
+    no P(safe)) and by ours (the defaults: margin auto, P(safe), its guard) beside it. Any
+    of those options given explicitly runs only what they ask for (the defaults filling
+    the others), on any terrain.
+    """
+    from .hazards import STRATEGIES, THESIS_STRATEGIES
+    from .pipeline import HdaConfig
+    from .scenarios import SCENARIOS
+
+    d = HdaConfig()
+    explicit = a.margins is not None or a.noise is not None or a.min_psafe is not None
+    thesis = not explicit and all(t.path is None and t.name in SCENARIOS for t in specs)
+    margins = a.margins if a.margins is not None else (d.margin.label,)
+    noise = a.noise if a.noise is not None else d.noise
+    min_psafe = a.min_psafe if a.min_psafe is not None else "auto"
+    strategies = a.strategies if a.strategies is not None else tuple(STRATEGIES)
+    if noise == "none":
+        needs = [s for s in strategies if STRATEGIES[s].rank == "p_safe"]
+        if needs and a.strategies is not None:
+            raise UsageError(f"--noise none: strategy {needs[0]!r} needs P(safe); drop it from --strategies "
+                             "or drop --noise none")
+        strategies = tuple(s for s in strategies if s in THESIS_STRATEGIES) or THESIS_STRATEGIES
+        if min_psafe not in ("auto", "none"):
+            raise UsageError("--min-psafe needs P(safe): drop --noise none")
+    return thesis, margins, noise, min_psafe, strategies
+
+
 def cmd_montecarlo(a) -> int:
     import numpy as np
 
@@ -940,14 +971,15 @@ def cmd_montecarlo(a) -> int:
     path = a.path if a.path is not None else ("cloud" if a.sensor == "beam" else "simulator")
     if a.sensor == "beam" and path != "cloud":
         raise UsageError("--sensor beam has no sampling model in the pipeline: it takes --path cloud")
-    cfg = CampaignConfig(specs, runs=a.runs, strategies=a.strategies, seed=a.seed,
-                         hda=HdaConfig(distance_form=a.distance_form,
-                                       min_psafe=None if a.min_psafe == "none" else a.min_psafe),
-                         sensor=a.sensor, path=path,
+    thesis, margins, noise, min_psafe, strategies = _montecarlo_algorithm(a, specs)
+    cfg = CampaignConfig(specs, runs=a.runs, strategies=strategies, seed=a.seed,
+                         hda=HdaConfig(distance_form=a.distance_form, noise=noise,
+                                       min_psafe=None if min_psafe == "none" else min_psafe),
+                         sensor=a.sensor, path=path, thesis=thesis,
                          lidar=LidarConfig(angle_sigma_rad=float(np.deg2rad(a.angle_noise)),
                                            off_nadir_rad=float(np.deg2rad(a.off_nadir))),
                          position_sigma_m=a.position_sigma,
-                         attitude_sigma_rad=float(np.deg2rad(a.attitude_sigma)), margins=a.margins)
+                         attitude_sigma_rad=float(np.deg2rad(a.attitude_sigma)), margins=margins)
     t0 = time.perf_counter()
 
     def work():
@@ -964,14 +996,29 @@ def cmd_montecarlo(a) -> int:
         return _stopped(exc, f"; finished runs are kept in {parts}: rerun the same command with --resume"
                         if kept else "")
     lines = [f"lunarhda montecarlo: {len(specs)} terrain(s) x {a.runs} runs in "
-             f"{time.perf_counter() - t0:.1f} s -> {os.path.abspath(a.out)}",
-             f"{'terrain':<19}{'strategy':<26}{'safe %':>8}{'RMSE m':>8}{'true safe %':>13}{'lander %':>10}"
-             f"{'no site %':>11}"]
+             f"{time.perf_counter() - t0:.1f} s -> {os.path.abspath(a.out)}"]
+    if thesis:
+        lines.append("strategies by their names: the thesis's algorithm (margin none, no P(safe)); "
+                     f"ours:...: ours (margin {', '.join(margins)}, P(safe) and its guard); "
+                     "explicit --margins, --noise or --min-psafe run only those")
+    from .report import EXCLUDED_MARK, thesis_cells
+
+    th = {(c["table"], c["terrain"], c["column"]): c for c in thesis_cells(summary)}
+
+    def _th(table, t, st):
+        c = th.get((table, t, st))
+        return "" if c is None else f"{c['thesis']:g}{EXCLUDED_MARK if c['excluded'] else ''}"
+
+    lines += [f"{'terrain':<14}{'strategy':<30}{'safe %':>7}{'thesis':>8}{'RMSE m':>8}{'thesis':>8}"
+              f"{'true safe %':>12}{'lander %':>9}{'no site %':>10}"]
     for t, by in summary.items():
         for st, v in by.items():
-            lines.append(f"{t:<19}{st:<26}{100 * v['safe_probability']:>8.0f}{v['rmse_m']:>8.1f}"
-                         f"{100 * v['true_safe_rate']:>13.0f}{100 * v['lander_true_safe_rate']:>10.0f}"
-                         f"{100 * v['n_no_safe_site'] / v['n']:>11.0f}")
+            lines.append(f"{t:<14}{st:<30}{100 * v['safe_probability']:>7.0f}{_th('3.3', t, st):>8}"
+                         f"{v['rmse_m']:>8.1f}{_th('3.4', t, st):>8}"
+                         f"{100 * v['true_safe_rate']:>12.0f}{100 * v['lander_true_safe_rate']:>9.0f}"
+                         f"{100 * v['n_no_safe_site'] / v['n']:>10.0f}")
+    if th:
+        lines.append(f"thesis: Tables 3.3-3.4's value; {EXCLUDED_MARK}: outside our 95 % interval (explained in the report)")
     lines.append(f"report: {os.path.join(os.path.abspath(a.out), 'report.md')} (and report.html)")
     _emit("\n".join(lines))
     return EXIT_OK
@@ -1558,7 +1605,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--safe-zone", type=_safe_zone, default=None, metavar="x0,y0,x1,y1",
                    help="safe zone of a DEM file, in its coordinates (m)")
     m.add_argument("--runs", type=_num(int, 1, lo_open=False), default=50)
-    m.add_argument("--strategies", type=_strategies, default=_strategy_names(), metavar="all|S,S",
+    m.add_argument("--strategies", type=_strategies, default=None, metavar="all|S,S",
                    help="strategies to compare (default all)")
     m.add_argument("--out", required=True, help="campaign directory")
     m.add_argument("--seed", type=_num(int, 0, lo_open=False), default=0)
@@ -1572,9 +1619,15 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--attitude-sigma", type=_num(float, 0, lo_open=False, hi=10, hi_open=False), default=0.0,
                    metavar="DEG", help="pointing dispersion, 1 sigma per axis")
     m.add_argument("--distance-form", choices=("inverse", "linear"), default=dflt.hda.distance_form)
-    m.add_argument("--margins", type=_margins, default=(dflt.hda.margin.label,), metavar="M,M",
+    m.add_argument("--margins", type=_margins, default=None, metavar="M,M",
                    help="margin policies to compare on each measurement (auto, none, metres; default "
-                        f"{dflt.hda.margin.label})")
+                        f"{dflt.hda.margin.label}; on the thesis's terrains the thesis's algorithm, margin none "
+                        "without P(safe), is run beside it unless --margins, --noise or --min-psafe is given)")
+    from .pipeline import NOISE_CHOICES
+
+    m.add_argument("--noise", choices=NOISE_CHOICES, default=None,
+                   help="height sigma behind P(safe) (designate --noise); none: no P(safe), the thesis's "
+                        "pipeline (default auto)")
     m.add_argument("--off-nadir", type=_num(float, 0, lo_open=False, hi=60), default=math.degrees(lid.off_nadir_rad),
                    metavar="DEG", help="scan from this angle off nadir (the thesis: 0)")
     m.add_argument("--angle-noise", type=_num(float, 0, lo_open=False, hi=10, hi_open=False),
@@ -1585,7 +1638,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--path", choices=("simulator", "cloud"), default=None,
                    help="simulator: the scan's own sampling model reaches the pipeline; cloud: only the points, "
                         "as a user's .npy would (default: simulator for the lidar, cloud for the beam)")
-    m.add_argument("--min-psafe", type=_min_psafe, default="auto", metavar="auto|none|P",
+    m.add_argument("--min-psafe", type=_min_psafe, default=None, metavar="auto|none|P",
                    help="the designation's P(safe) threshold (default auto; none: the strategies alone, to "
                         "score P(safe) over its whole range)")
     m.add_argument("--no-progress", action="store_true")

@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ._validate import non_negative, one_of, positive_int
-from .hazards import STRATEGIES, get_strategy
+from .hazards import STRATEGIES, THESIS_STRATEGIES, get_strategy
 from .io.errors import file_sha256
 from .lidar import LidarConfig
 from .margins import parse_margin
@@ -52,7 +52,8 @@ from .truth import lander_truth, touchdown_truth
 __all__ = ["TerrainSpec", "CampaignConfig", "build_scenario", "run_one", "run_batch", "batches",
            "run_campaign", "finalise", "summarise", "wilson_interval", "bootstrap_rmse",
            "load_runs", "COLUMNS", "calibration", "CALIBRATION_EDGES", "CALIBRATION_MIN_RUNS",
-           "CALIBRATION_TOLERANCE", "CALIBRATION_RULES", "SENSORS", "PATHS"]
+           "CALIBRATION_TOLERANCE", "CALIBRATION_RULES", "SENSORS", "PATHS", "ALGORITHMS",
+           "thesis_result", "bootstrap_mean", "summary_key"]
 
 #: reliability-table bins of predicted P(safe): tenths, the top tenth split at 0.95 and 0.99
 CALIBRATION_EDGES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
@@ -67,6 +68,10 @@ SENSORS = ("lidar", "beam")
 #: how a scan reaches the pipeline (``CampaignConfig.path``)
 PATHS = ("simulator", "cloud")
 
+#: ``algorithm`` column: the thesis's (margin none, no P(safe): ``thesis_result``) or ours
+#: (``CampaignConfig.hda`` with its margins, P(safe) and its guard)
+ALGORITHMS = ("thesis", "ours")
+
 #: per-run table columns (timing columns ``t_*`` are the only non-deterministic ones)
 COLUMNS = ("terrain", "run", "seed", "strategy", "status", "x_m", "y_m", "inside_safe_zone",
            "distance_to_centre_m", "cost", "w_terrain", "w_dtnr", "w_dtns", "true_slope_deg",
@@ -77,7 +82,7 @@ COLUMNS = ("terrain", "run", "seed", "strategy", "status", "x_m", "y_m", "inside
            "mean_slope_deg", "mean_roughness_m",
            "position_error_x_m", "position_error_y_m", "attitude_error_x_rad",
            "attitude_error_y_rad", "t_scan_ms", "t_regrid_ms", "t_lmeds_ms", "t_hazards_ms",
-           "t_psafe_ms", "t_designation_ms", "margin")
+           "t_psafe_ms", "t_designation_ms", "margin", "algorithm")
 
 
 @dataclass(frozen=True)
@@ -154,6 +159,13 @@ class CampaignConfig:
         (``simulate_single_shot``); ``cloud``: only the points do, as a user's ``.npy``
         would (``run_hda_points`` on its own grid, noise estimated from the points). The
         beam sensor has only the cloud path.
+    thesis : bool
+        Also designate every measurement with the thesis's algorithm (``thesis_result``:
+        margin ``none``, no P(safe) and no P(safe) guard, the maps and designations of
+        ``margins=("none",)`` with ``hda.noise="none"``) for the thesis's strategies among
+        ``strategies``. Its records (``algorithm="thesis"``) are summarised under the
+        strategy's name, the others (``algorithm="ours"``) under
+        ``ours:STRATEGY+margin:LABEL``. ``lunarhda montecarlo --all`` sets it (README).
     """
 
     terrains: tuple[TerrainSpec, ...]
@@ -168,6 +180,7 @@ class CampaignConfig:
     margins: tuple[str, ...] = ("none",)
     sensor: str = "lidar"
     path: str = "simulator"
+    thesis: bool = False
 
     def __post_init__(self):
         one_of("sensor", self.sensor, SENSORS)
@@ -194,6 +207,19 @@ class CampaignConfig:
         if len(set(labels)) != len(labels):
             raise ValueError(f"margins must be unique, got {list(self.margins)}")
         object.__setattr__(self, "margins", tuple(labels))
+        if self.thesis and not self.thesis_strategies:
+            raise ValueError(f"thesis=True needs one of the thesis's strategies ({', '.join(THESIS_STRATEGIES)}) "
+                             f"among strategies, got {list(self.strategies)}")
+
+    @property
+    def thesis_strategies(self) -> tuple[str, ...]:
+        """The strategies designated with the thesis's algorithm (none without ``thesis``)."""
+        return tuple(s for s in self.strategies if s in THESIS_STRATEGIES) if self.thesis else ()
+
+    def row_keys(self) -> list[tuple[str, str, str]]:
+        """``(algorithm, margin, strategy)`` of a run's records, in their order."""
+        return ([("thesis", "none", s) for s in self.thesis_strategies]
+                + [("ours", m, s) for m in self.margins for s in self.strategies])
 
     def tasks(self) -> list[tuple[int, int]]:
         return [(i, r) for i in range(len(self.terrains)) for r in range(self.runs)]
@@ -213,7 +239,7 @@ class CampaignConfig:
                 "hda": self.hda.to_record(), "lander": self.hda.lander_model.to_record(),
                 "position_sigma_m": self.position_sigma_m,
                 "attitude_sigma_rad": self.attitude_sigma_rad, "margins": list(self.margins),
-                "sensor": self.sensor, "path": self.path}
+                "sensor": self.sensor, "path": self.path, "thesis": self.thesis}
 
     @property
     def beam_config(self):
@@ -279,10 +305,27 @@ def run_one(config: CampaignConfig, terrain_index: int, run: int,
     mean_slope = float(np.nanmean(shot.planes.slope_deg[fitted])) if fitted.any() else math.nan
     mean_rough = float(np.nanmean(shot.planes.roughness_m[fitted])) if fitted.any() else math.nan
     out = []
+    if config.thesis:
+        out += _score(config, spec, scen, run, thesis_result(shot), "none", pos, att, mean_slope, mean_rough,
+                      config.thesis_strategies, "thesis")
     for pol in policies:
         base = shot if pol == shot.config.margin else shot.with_margin(pol)
-        out += _score(config, spec, scen, run, base, pol.label, pos, att, mean_slope, mean_rough)
+        out += _score(config, spec, scen, run, base, pol.label, pos, att, mean_slope, mean_rough,
+                      config.strategies, "ours")
     return out
+
+
+def thesis_result(result):
+    """The same measurement designated by the thesis's algorithm (section 3.3).
+
+    Margin ``none`` (the tolerances themselves), no P(safe) and so no P(safe) guard: the
+    maps and designation of ``HdaConfig(margin="none", noise="none")`` on the planes of
+    ``result`` (tested equal to a campaign run with those options).
+    """
+    cfg = replace(result.config, noise="none", min_psafe=None, strategy=THESIS_STRATEGIES[-1])
+    bare = replace(result, config=cfg, safety=None, assessment=None, height_sigma=None,
+                   noise="none (the thesis's algorithm)")
+    return bare.with_margin("none")
 
 
 def _measure(config: CampaignConfig, dem, lidar: LidarConfig, hda: HdaConfig, rng, pos):
@@ -299,15 +342,17 @@ def _measure(config: CampaignConfig, dem, lidar: LidarConfig, hda: HdaConfig, rn
     return run_hda_points(points, hda, rng)
 
 
-def _score(config, spec, scen, run, base, margin, pos, att, mean_slope, mean_rough) -> list[dict]:
+def _score(config, spec, scen, run, base, margin, pos, att, mean_slope, mean_rough, strategies,
+           algorithm) -> list[dict]:
     """One record per strategy of one measurement under one margin policy (``run_one``)."""
     zone = scen.safe_zone
     cx, cy = zone.center_m
     out = []
-    for name in config.strategies:
+    for name in strategies:
         res = base if name == base.config.strategy else base.restrategise(name)
         d = res.designation
         rec = {"terrain": spec.name, "run": run, "seed": config.seed, "strategy": name, "margin": margin,
+               "algorithm": algorithm,
                "status": d.status, "x_m": math.nan, "y_m": math.nan, "inside_safe_zone": False,
                "distance_to_centre_m": math.nan, "cost": math.nan,
                "w_terrain": d.weights.get("terrain", 0.0), "w_dtnr": d.weights.get("dtnr", 0.0),
@@ -605,12 +650,11 @@ def _valid_parts(config: CampaignConfig, parts: str) -> set[tuple[int, int]]:
         try:
             t = pq.read_table(path)
             ti, run = want[name]
-            good = (t.num_rows == len(config.strategies) * len(config.margins)
+            keys = config.row_keys()
+            good = (t.num_rows == len(keys)
                     and list(t.column_names) == list(COLUMNS)
-                    and [str(v) for v in t.column("strategy").to_pylist()]
-                    == list(config.strategies) * len(config.margins)
-                    and [str(v) for v in t.column("margin").to_pylist()]
-                    == [m for m in config.margins for _ in config.strategies]
+                    and list(zip(*(map(str, t.column(c).to_pylist()) for c in ("algorithm", "margin", "strategy"))))
+                    == keys
                     and set(t.column("run").to_pylist()) == {run}
                     and set(t.column("terrain").to_pylist()) == {config.terrains[ti].name})
         except Exception:  # pyarrow raises ArrowInvalid, OSError on torn files
@@ -626,27 +670,67 @@ def _valid_parts(config: CampaignConfig, parts: str) -> set[tuple[int, int]]:
 
 # --------------------------------------------------------------------------- statistics
 
-def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for a proportion ``k / n`` (95 % by default)."""
+def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for a proportion ``k / n`` (95 % by default).
+
+    ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``; ``(nan, nan)`` for
+    ``n = 0``.
+
+    Examples
+    --------
+    >>> [round(v, 4) for v in wilson_interval(5, 10)]
+    [0.2366, 0.7634]
+    """
     if n <= 0:
         return (math.nan, math.nan)
-    p = k / n
-    den = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return (max(0.0, float(ci.low)), min(1.0, float(ci.high)))
+
+
+def _bootstrap(d: np.ndarray, statistic, rng, n_boot: int) -> tuple[float, float]:
+    """Percentile bootstrap 95 % interval of ``statistic`` (``scipy.stats.bootstrap``)."""
+    d = np.asarray(d, dtype=float)
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return (math.nan, math.nan)
+    if d.size == 1 or np.all(d == d[0]):
+        v = float(statistic(d))
+        return (v, v)
+    from scipy.stats import bootstrap
+
+    res = bootstrap((d,), statistic, n_resamples=n_boot, confidence_level=0.95, method="percentile",
+                    vectorized=True, rng=np.random.default_rng(rng))
+    return (float(res.confidence_interval.low), float(res.confidence_interval.high))
+
+
+def _rmse(d, axis=-1):
+    return np.sqrt(np.mean(np.asarray(d) ** 2, axis=axis))
 
 
 def bootstrap_rmse(d: np.ndarray, rng, n_boot: int = 2000) -> tuple[float, float]:
-    """Percentile bootstrap 95 % interval of ``sqrt(mean(d^2))``."""
-    d = np.asarray(d, dtype=float)
-    if d.size == 0:
-        return (math.nan, math.nan)
-    rng = np.random.default_rng(rng)
-    idx = rng.integers(0, d.size, size=(n_boot, d.size))
-    boots = np.sqrt(np.mean(d[idx] ** 2, axis=1))
-    lo, hi = np.percentile(boots, [2.5, 97.5])
-    return (float(lo), float(hi))
+    """Percentile bootstrap 95 % interval of ``sqrt(mean(d^2))`` (``scipy.stats.bootstrap``,
+    its resamples drawn from ``numpy.random.default_rng(rng)``)."""
+    return _bootstrap(d, _rmse, rng, n_boot)
+
+
+def bootstrap_mean(d: np.ndarray, rng, n_boot: int = 2000) -> tuple[float, float]:
+    """Percentile bootstrap 95 % interval of the mean of the finite values of ``d``
+    (``scipy.stats.bootstrap``, seeded like ``bootstrap_rmse``)."""
+    return _bootstrap(d, np.mean, rng, n_boot)
+
+
+def summary_key(rec: dict, plain: set, thesis: bool) -> str:
+    """The ``summarise`` key of a record: the strategy for the thesis's algorithm, or for
+    the margin policies in ``plain`` without thesis rows; ``ours:STRATEGY+margin:LABEL``
+    beside thesis rows; ``STRATEGY+margin:LABEL`` otherwise."""
+    m = rec.get("margin", "none")
+    if rec.get("algorithm", "ours") == "thesis":
+        return rec["strategy"]
+    if thesis:
+        return f"ours:{rec['strategy']}+margin:{m}"
+    return rec["strategy"] if m in plain else f"{rec['strategy']}+margin:{m}"
 
 
 def summarise(rows: list[dict], seed: int = 0) -> dict:
@@ -654,28 +738,36 @@ def summarise(rows: list[dict], seed: int = 0) -> dict:
 
     ``safe_probability`` (Table 3.3) is the fraction of runs whose target lies in the
     safe zone; a ``no_safe_site`` run counts as not safe. ``rmse_m`` (Table 3.4) is over
-    the runs that designated a target. ``true_safe_rate`` is the fraction of runs whose
+    the runs that designated a target. ``mean_slope_deg`` and ``mean_roughness_m``
+    (Table 3.2) are the means over the runs of each run's mean over the fitted cells,
+    with percentile-bootstrap intervals over the runs (``*_ci95``). ``true_safe_rate`` is the fraction of runs whose
     touchdown is safe on the reference DEM by the declared footprint rule,
     ``lander_true_safe_rate`` by the lander rule, ``both_true_safe_rate`` by both;
     ``designated_safe_rate`` is the share of the designations (not of the runs) safe by
     both. With several margin policies
     (``CampaignConfig.margins``) the records of each one but ``none`` are summarised
-    under ``STRATEGY+margin:LABEL``; with one, under the strategy's name.
+    under ``STRATEGY+margin:LABEL``; with one, under the strategy's name. Beside records
+    of the thesis's algorithm (``CampaignConfig.thesis``), those take the strategy's name
+    and ours ``ours:STRATEGY+margin:LABEL`` (``summary_key``).
     """
     out: dict = {}
     terrains = list(dict.fromkeys(r["terrain"] for r in rows))
-    margins = set(r.get("margin", "none") for r in rows)
+    ours = [r for r in rows if r.get("algorithm", "ours") != "thesis"]
+    margins = set(r.get("margin", "none") for r in ours)
     plain = margins if len(margins) == 1 else {"none"}
+    thesis = len(ours) < len(rows)
 
     def _summary_key(rec):
-        m = rec.get("margin", "none")
-        return rec["strategy"] if m in plain else f"{rec['strategy']}+margin:{m}"
+        return summary_key(rec, plain, thesis)
 
     for ti, t in enumerate(terrains):
         tr = [r for r in rows if r["terrain"] == t]
         by_run = {r["run"]: r for r in tr}
-        slope = float(np.nanmean([r["mean_slope_deg"] for r in by_run.values()]))
-        rough = float(np.nanmean([r["mean_roughness_m"] for r in by_run.values()]))
+        slopes = np.array([r["mean_slope_deg"] for r in by_run.values()], dtype=float)
+        roughs = np.array([r["mean_roughness_m"] for r in by_run.values()], dtype=float)
+        slope, rough = float(np.nanmean(slopes)), float(np.nanmean(roughs))
+        slope_ci = list(bootstrap_mean(slopes, np.random.SeedSequence(seed, spawn_key=(ti, 1000))))
+        rough_ci = list(bootstrap_mean(roughs, np.random.SeedSequence(seed, spawn_key=(ti, 1001))))
         out[t] = {}
         for si, s in enumerate(dict.fromkeys(_summary_key(r) for r in tr)):
             sr = sorted((r for r in tr if _summary_key(r) == s), key=lambda r: r["run"])
@@ -701,6 +793,8 @@ def summarise(rows: list[dict], seed: int = 0) -> dict:
                 "designated_safe_rate": k_both / n_ok if n_ok else math.nan,
                 "designated_safe_rate_ci95": list(wilson_interval(k_both, n_ok)),
                 "mean_slope_deg": slope, "mean_roughness_m": rough,
+                "mean_slope_deg_ci95": slope_ci, "mean_roughness_m_ci95": rough_ci,
+                "algorithm": sr[0].get("algorithm", "ours"),
             }
     return out
 
@@ -794,13 +888,16 @@ def finalise(config: CampaignConfig, out_dir: str, *, elapsed_s: float = math.na
     with atomic_output(os.path.join(out_dir, "runs.parquet")) as tmp:
         pq.write_table(table, tmp)
     summary = summarise(rows, config.seed)
-    # one margin policy's designations (the first): the others are the same runs again
-    first = [r for r in rows if r.get("margin", config.margins[0]) == config.margins[0]]
+    # one margin policy's designations (the first) by our algorithm: the others are the same
+    # runs again, and the thesis's algorithm has no P(safe) to calibrate
+    first = [r for r in rows if r.get("margin", config.margins[0]) == config.margins[0]
+             and r.get("algorithm", "ours") == "ours"]
     calib = calibration(first)
     calib_rules = {rule: calibration(first, rule=rule) for rule in CALIBRATION_RULES}
     meta = {"runs_per_terrain": config.runs, "strategies": list(config.strategies),
             "seed": config.seed, "computed_this_call": computed, "elapsed_s": elapsed_s,
-            "sensor": config.sensor, "path": config.path}
+            "sensor": config.sensor, "path": config.path, "thesis": config.thesis,
+            "margins": list(config.margins), "noise": config.hda.noise}
     write_json(os.path.join(out_dir, "summary.json"),
                nan_to_none({"campaign": meta, "terrains": summary, "calibration": calib,
                             "calibration_by_rule": calib_rules}))

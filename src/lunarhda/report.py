@@ -1,6 +1,13 @@
 """Monte Carlo report: Tables 3.2-3.4 beside the thesis's, findings, figures (md + HTML).
 
-The figures are ``plotting.campaign_figures``'s.
+Tables 3.2-3.4 hold the thesis's algorithm where the campaign ran it
+(``CampaignConfig.thesis``; else the campaign's own algorithm, said in the title), each
+cell with its 95 % interval (Wilson for proportions, percentile bootstrap over the runs
+for RMSE and means) beside the thesis's value (``scenarios.THESIS_TABLE_3_*``); a cell
+whose interval excludes the thesis's value is marked and explained in a sentence
+(``thesis_cells``, ``difference_sentences``). Our additions (margins, P(safe), the lander
+truth) are a table of their own, labelled as ours. The figures are
+``plotting.campaign_figures``'s.
 """
 from __future__ import annotations
 
@@ -13,7 +20,8 @@ import numpy as np
 from .hazards import STRATEGIES, THESIS_STRATEGIES
 from .scenarios import THESIS_TABLE_3_2, THESIS_TABLE_3_3, THESIS_TABLE_3_4
 
-__all__ = ["write_report", "findings"]
+__all__ = ["write_report", "findings", "thesis_cells", "difference_sentences", "CAUSES", "EXCLUDED_MARK",
+           "THESIS_HALF_UNIT"]
 
 # the thesis's tables list the strategies in this order
 _ORDER = tuple(STRATEGIES)
@@ -28,31 +36,136 @@ def _f(v, fmt="{:.1f}"):
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
 
 
-def _strategies(summary):
+def _strategies(summary, ours=False):
+    """The summary keys of the thesis tables' columns (``ours=False``: all but ``ours:*``),
+    or of our table (``ours=True``), in the thesis's order first."""
     seen = []
     for t in summary.values():
         for s in t:
-            if s not in seen:
+            if s not in seen and s.startswith("ours:") == ours:
                 seen.append(s)
     return [s for s in _ORDER if s in seen] + [s for s in seen if s not in _ORDER]
+
+
+#: a cell of Tables 3.2-3.4 whose 95 % interval excludes the thesis's value
+EXCLUDED_MARK = "✗"
+#: half the last printed digit of the thesis's values (Table 3.2 roughness and slope,
+#: 3.3, 3.4): a thesis value stands for this much either side of it, and is excluded
+#: only when that whole range lies outside our interval
+THESIS_HALF_UNIT = {("3.2", "roughness"): 0.005, ("3.2", "slope"): 0.05, ("3.3", None): 0.5, ("3.4", None): 0.05}
+
+#: causes established by experiment (issue 27; the experiments and their figures are in
+#: the README's Monte Carlo section), keyed ``(table, terrain, column)``; terrain ``None``
+#: applies to every terrain. A sentence is printed only for a cell that is excluded, and
+#: for Tables 3.3-3.4 only where the cell is the thesis's algorithm.
+CAUSES: dict[tuple[str, str | None, str], str] = {}
+
+
+def thesis_cells(summary) -> list[dict]:
+    """Every cell of Tables 3.2-3.4 that has a thesis value, ours beside it.
+
+    Returns
+    -------
+    list of dict
+        ``table`` ("3.2", "3.3", "3.4"), ``terrain``, ``column`` (``roughness``, ``slope``
+        or the strategy), ``ours``, ``lo``, ``hi`` (the 95 % interval, in the thesis's
+        unit: m, deg, %), ``thesis``, ``n`` (runs), ``algorithm`` and ``excluded``
+        (the thesis's value, widened by ``THESIS_HALF_UNIT``, lies wholly outside
+        ``[lo, hi]``).
+
+    Examples
+    --------
+    >>> v = {"n": 50, "safe_probability": 0.3, "safe_probability_ci95": [0.19, 0.44], "rmse_m": 9.0,
+    ...      "rmse_m_ci95": [8.0, 10.0], "algorithm": "thesis"}
+    >>> [(c["table"], c["excluded"]) for c in thesis_cells({"lunar-smooth": {"ls": v}})]
+    [('3.3', False), ('3.4', True)]
+    """
+    out = []
+
+    def cell(table, t, col, ours, ci, th, n, algorithm):
+        half = THESIS_HALF_UNIT.get((table, col), THESIS_HALF_UNIT.get((table, None), 0.0))
+        lo, hi = (math.nan, math.nan) if ci is None else ci
+        known = all(v is not None and math.isfinite(v) for v in (ours, lo, hi))
+        out.append({"table": table, "terrain": t, "column": col, "ours": ours, "lo": lo, "hi": hi,
+                    "thesis": th, "n": n, "algorithm": algorithm,
+                    "excluded": bool(known and (th + half < lo or th - half > hi))})
+
+    for t, by in summary.items():
+        th2 = THESIS_TABLE_3_2.get(t)
+        if th2 is not None and by:
+            v = next(iter(by.values()))
+            for col, key, th in (("roughness", "mean_roughness_m", th2[0]), ("slope", "mean_slope_deg", th2[1])):
+                cell("3.2", t, col, v.get(key), v.get(key + "_ci95"), th, v["n"], "measurement")
+        for i, s in enumerate(THESIS_STRATEGIES):
+            v = by.get(s)
+            if v is None or t not in THESIS_TABLE_3_3:
+                continue
+            ci = v["safe_probability_ci95"]
+            cell("3.3", t, s, 100 * v["safe_probability"], [100 * ci[0], 100 * ci[1]], THESIS_TABLE_3_3[t][i],
+                 v["n"], v.get("algorithm", "ours"))
+            cell("3.4", t, s, v["rmse_m"], v["rmse_m_ci95"], THESIS_TABLE_3_4[t][i], v["n"] - v["n_no_safe_site"]
+                 if "n_no_safe_site" in v else v["n"], v.get("algorithm", "ours"))
+    return out
+
+
+_WHAT = {"3.2": "Table 3.2", "3.3": "Table 3.3 (safe-landing probability)", "3.4": "Table 3.4 (RMSE)"}
+_UNIT = {("3.2", "roughness"): (" m", "{:.3f}", "{:.2f}"), ("3.2", "slope"): (" deg", "{:.1f}", "{:.1f}"),
+         ("3.3", None): (" %", "{:.0f}", "{:.0f}"), ("3.4", None): (" m", "{:.1f}", "{:.1f}")}
+
+
+def difference_sentences(summary) -> list[str]:
+    """One sentence for each cell of ``thesis_cells`` whose interval excludes the thesis's
+    value, computed from the numbers, and the cause found by experiment (``CAUSES``) where
+    there is one for that cell. Included cells get none."""
+    out = []
+    for c in thesis_cells(summary):
+        if not c["excluded"]:
+            continue
+        unit, f_ours, f_th = _UNIT.get((c["table"], c["column"]), _UNIT.get((c["table"], None)))
+        what = (f"mean {c['column']}" if c["table"] == "3.2" else _label(c["column"]))
+        side = "above" if c["thesis"] > c["hi"] else "below"
+        kind = "Wilson" if c["table"] == "3.3" else "bootstrap"
+        text = (f"{_WHAT[c['table']]}, {what} on {c['terrain']}: ours {f_ours.format(c['ours'])}{unit} "
+                f"[{f_ours.format(c['lo'])}–{f_ours.format(c['hi'])}] over {c['n']} runs, the thesis "
+                f"{f_th.format(c['thesis'])}{unit}, {side} our 95 % {kind} interval.")
+        cause = None
+        if c["table"] == "3.2" or c["algorithm"] == "thesis":
+            cause = CAUSES.get((c["table"], c["terrain"], c["column"]), CAUSES.get((c["table"], None, c["column"])))
+        out.append(text + (" " + cause if cause else ""))
+    return out
 
 
 def _tables(summary):
     """(title, header, rows) for each table; cells are strings."""
     strats = _strategies(summary)
-    t2 = ("Table 3.2: mean roughness and slope (ours, measured by our pipeline; thesis)",
+    ours = _strategies(summary, ours=True)
+    algo = {v.get("algorithm", "ours") for by in summary.values() for k, v in by.items() if k in strats}
+    whose = ("the thesis's algorithm: margin none, no P(safe)" if algo == {"thesis"}
+             else "our algorithm as configured, not the thesis's: see the introduction")
+    cells = {(c["table"], c["terrain"], c["column"]): c for c in thesis_cells(summary)}
+
+    def mark(table, t, col):
+        c = cells.get((table, t, col))
+        return f" {EXCLUDED_MARK}" if c is not None and c["excluded"] else ""
+
+    t2 = ("Table 3.2: mean roughness and slope (ours, measured by our pipeline [95 % bootstrap over the runs]; "
+          f"thesis; {EXCLUDED_MARK} = the thesis's value outside our interval)",
           ["terrain", "roughness m (ours)", "roughness m (thesis)", "slope deg (ours)", "slope deg (thesis)"],
           [])
     for t, by in summary.items():
         any_s = next(iter(by.values()))
         th = THESIS_TABLE_3_2.get(t, (None, None))
-        t2[2].append([t, _f(any_s["mean_roughness_m"], "{:.3f}"), _f(th[0], "{:.2f}"),
-                      _f(any_s["mean_slope_deg"]), _f(th[1])])
-    t3 = ("Table 3.3: safe-landing probability, % of runs with the target in the safe zone "
-          "(ours [95 % Wilson interval] / thesis)", ["terrain"] + [_label(s) for s in strats], [])
-    t4 = ("Table 3.4: RMSE of the target to the safe-zone centre, m (ours [95 % bootstrap] / thesis)",
+        rlo, rhi = any_s.get("mean_roughness_m_ci95", (math.nan, math.nan))
+        slo, shi = any_s.get("mean_slope_deg_ci95", (math.nan, math.nan))
+        t2[2].append([t, f"{_f(any_s['mean_roughness_m'], '{:.3f}')} [{_f(rlo, '{:.3f}')}–{_f(rhi, '{:.3f}')}]"
+                      + mark("3.2", t, "roughness"), _f(th[0], "{:.2f}"),
+                      f"{_f(any_s['mean_slope_deg'])} [{_f(slo)}–{_f(shi)}]" + mark("3.2", t, "slope"), _f(th[1])])
+    t3 = (f"Table 3.3: safe-landing probability, % of runs with the target in the safe zone, {whose} "
+          f"(ours [95 % Wilson interval] / thesis; {EXCLUDED_MARK} = the thesis's value outside our interval)",
           ["terrain"] + [_label(s) for s in strats], [])
-    t5 = ("Ground truth (not in the thesis): % of runs whose touchdown is safe on the reference "
+    t4 = (f"Table 3.4: RMSE of the target to the safe-zone centre, m, {whose} (ours [95 % bootstrap] / thesis; "
+          f"{EXCLUDED_MARK} = outside)", ["terrain"] + [_label(s) for s in strats], [])
+    t5 = (f"Ground truth (not in the thesis), {whose}: % of runs whose touchdown is safe on the reference "
           "DEM (footprint-plane slope and largest deviation within the tolerances) [95 % Wilson]",
           ["terrain"] + [_label(s) for s in strats], [])
     for t, by in summary.items():
@@ -66,19 +179,42 @@ def _tables(summary):
                 r3.append("–"); r4.append("–"); r5.append("–")
                 continue
             lo, hi = v["safe_probability_ci95"]
-            r3.append(f"{100 * v['safe_probability']:.0f} [{100 * lo:.0f}–{100 * hi:.0f}] / {_f(th3, '{:.0f}')}")
+            r3.append(f"{100 * v['safe_probability']:.0f} [{100 * lo:.0f}–{100 * hi:.0f}] / {_f(th3, '{:.0f}')}"
+                      + mark("3.3", t, s))
             lo, hi = v["rmse_m_ci95"]
-            r4.append(f"{_f(v['rmse_m'])} [{_f(lo)}–{_f(hi)}] / {_f(th4)}")
+            r4.append(f"{_f(v['rmse_m'])} [{_f(lo)}–{_f(hi)}] / {_f(th4)}" + mark("3.4", t, s))
             lo, hi = v["true_safe_rate_ci95"]
             r5.append(f"{100 * v['true_safe_rate']:.0f} [{100 * lo:.0f}–{100 * hi:.0f}]")
         t3[2].append(r3)
         t4[2].append(r4)
         t5[2].append(r5)
-    t6 = ("No safe site: % of runs where the strategy found no eligible cell (not in the thesis)",
+    t6 = (f"No safe site, {whose}: % of runs where the strategy found no eligible cell (not in the thesis)",
           ["terrain"] + [_label(s) for s in strats],
           [[t] + [f"{100 * by[s]['n_no_safe_site'] / by[s]['n']:.0f}" if s in by else "–" for s in strats]
            for t, by in summary.items()])
-    return [t2, t3, t4, t5, t6]
+    tables = [t2, t3, t4, t5, t6]
+    if ours:
+        t7 = ("Ours, not the thesis's algorithm (our additions: margins, P(safe) and its guard, the psafe strategy, "
+              "the lander truth), on the same measurements: [95 % intervals]",
+              ["terrain", "ours", "in safe zone %", "RMSE m", "truly safe % (footprint rule)",
+               "truly safe % (lander rule)", "no safe site %"], [])
+        for t, by in summary.items():
+            for s in ours:
+                v = by.get(s)
+                if v is None:
+                    continue
+                name = s[len("ours:"):]
+                base, _, margin = name.partition("+margin:")
+                cols = [t, f"{_label(base)}, margin {margin}" if margin else _label(base)]
+                for key in ("safe_probability", "rmse_m", "true_safe_rate", "lander_true_safe_rate"):
+                    lo, hi = v[key + "_ci95"]
+                    k = 1.0 if key == "rmse_m" else 100.0
+                    fmt = "{:.1f}" if key == "rmse_m" else "{:.0f}"
+                    cols.append(f"{_f(k * v[key], fmt)} [{_f(k * lo, fmt)}–{_f(k * hi, fmt)}]")
+                cols.append(f"{100 * v['n_no_safe_site'] / v['n']:.0f}")
+                t7[2].append(cols)
+        tables.append(t7)
+    return tables
 
 
 def _calibration_tables(calib):
@@ -178,20 +314,37 @@ def write_report(out_dir, summary, rows, scenarios, config, calibration=None) ->
              f"position dispersion {config.position_sigma_m:g} m, attitude "
              f"{np.rad2deg(config.attitude_sigma_rad):g} deg (1 sigma); lidar "
              f"{np.rad2deg(config.lidar.off_nadir_rad):g} deg off nadir, mirror-angle noise "
-             f"{np.rad2deg(config.lidar.angle_sigma_rad):g} deg; margins {', '.join(config.margins)}.")
+             f"{np.rad2deg(config.lidar.angle_sigma_rad):g} deg; margins {', '.join(config.margins)}; "
+             f"P(safe) noise {config.hda.noise}." + _algorithms(config))
     terr_lines = [f"- **{t}**: {sc.description}" for t, sc in scenarios.items()]
+    diffs = difference_sentences(summary)
+    if not diffs:
+        diffs = ["Every value of the thesis's Tables 3.2-3.4 lies within our 95 % interval."]
     md = ["# lunarhda Monte Carlo report", "", intro, "", "Terrains:", *terr_lines, "",
-          "## Findings", "", *[f"- {f}" for f in finds], ""]
+          "## Findings", "", *[f"- {f}" for f in finds], "",
+          f"## Differences from the thesis ({EXCLUDED_MARK} in the tables)", "", *[f"- {d}" for d in diffs], ""]
     for t in tables:
         md += [_md_table(*t), ""]
     md += ["## Figures", ""] + [f"![{f}]({f})" for f in figs] + [""]
     from .io import write_text
 
-    for name, text in (("report.md", "\n".join(md)), ("report.html", _html(intro, terr_lines, finds, tables, figs))):
+    for name, text in (("report.md", "\n".join(md)), ("report.html", _html(intro, terr_lines, finds, diffs, tables, figs))):
         write_text(os.path.join(out_dir, name), text)
 
 
-def _html(intro, terr_lines, finds, tables, figs) -> str:
+def _algorithms(config) -> str:
+    """The introduction's sentence on which rows are the thesis's algorithm and which ours."""
+    if getattr(config, "thesis", False):
+        return (" The strategies under their own names (Tables 3.2-3.4) are the thesis's algorithm: margin none, "
+                "no P(safe) and no P(safe) guard (the maps and designations of --margins none --noise none). "
+                "The rows labelled ours are our algorithm on the same measurements (margins "
+                f"{', '.join(config.margins)}, P(safe) noise {config.hda.noise} and its guard, the psafe strategy), "
+                "in a table of their own.")
+    return (" Every row is our algorithm as configured (not the thesis's unless margin none with noise none); "
+            "lunarhda montecarlo --all without --margins, --noise or --min-psafe runs the thesis's beside it.")
+
+
+def _html(intro, terr_lines, finds, diffs, tables, figs) -> str:
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
              "table{border-collapse:collapse;margin-bottom:1.5em}"
              "td,th{border:1px solid #999;padding:3px 8px;font-size:90%}th{background:#eee}")
@@ -201,6 +354,8 @@ def _html(intro, terr_lines, finds, tables, figs) -> str:
     parts += [f"<li>{html.escape(t[2:].replace('**', ''))}</li>" for t in terr_lines]
     parts.append("</ul><h2>Findings</h2><ul>")
     parts += [f"<li>{html.escape(f.replace('**', ''))}</li>" for f in finds]
+    parts.append(f"</ul><h2>Differences from the thesis ({EXCLUDED_MARK} in the tables)</h2><ul>")
+    parts += [f"<li>{html.escape(d)}</li>" for d in diffs]
     parts.append("</ul>")
     parts += [_html_table(*t) for t in tables]
     parts += ["<h2>Figures</h2>"] + [f"<img src='{f}' style='max-width:100%'>" for f in figs]

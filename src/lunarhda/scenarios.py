@@ -51,7 +51,8 @@ from scipy import ndimage
 from ._validate import as_rng, in_range, one_of, positive
 from .terrain import Dem, SafeZone, Scenario, add_craters, add_rocks, add_roughness
 
-__all__ = ["SCENARIOS", "EXTRA_SCENARIOS", "ALL_SCENARIOS", "CARPET_ZONE", "THESIS_TABLE_3_2", "make_scenario", "golombek_rapp_diameters",
+__all__ = ["SCENARIOS", "EXTRA_SCENARIOS", "ALL_SCENARIOS", "CARPET_ZONE", "THESIS_TABLE_3_2", "THESIS_TABLE_3_3",
+           "THESIS_TABLE_3_4", "make_scenario", "golombek_rapp_diameters",
            "scenario_from_dem", "LOLA_PATH"]
 
 LOLA_PATH = os.path.join(os.path.dirname(__file__), "data", "lola_dem_south.tif")
@@ -64,14 +65,16 @@ ALL_SCENARIOS = SCENARIOS + EXTRA_SCENARIOS
 CARPET_ZONE = SafeZone(30.0, 55.0, 45.0, 70.0)
 _CARPET_COVER = {"rock-carpet": 0.05, "rock-carpet-sparse": 0.02, "rock-carpet-dense": 0.08, "rolling": 0.02}
 
-#: Table 3.2 of the thesis: mean roughness (m) and slope (deg)
+# The thesis's values (../shared/reference/thesis.md, section 3.3.4), the only copy in the
+# code: the reports and the README's tables read them from here.
+#: Table 3.2 of the thesis (p. 36): mean roughness (m) and slope (deg)
 THESIS_TABLE_3_2 = {"steep": (0.04, 43.1), "rough": (0.22, 17.4), "lunar-steep": (0.05, 36.1),
                     "lunar-rough": (0.08, 14.8), "lunar-smooth": (0.02, 8.5)}
-#: Table 3.3: safe-landing probability (%) per strategy
+#: Table 3.3 (p. 37): safe-landing probability (%) per strategy (``hazards.THESIS_STRATEGIES`` order)
 THESIS_TABLE_3_3 = {"steep": (88, 100, 100, 100), "rough": (98, 100, 100, 100),
                     "lunar-steep": (92, 98, 100, 100), "lunar-rough": (92, 100, 100, 100),
                     "lunar-smooth": (42, 100, 100, 100)}
-#: Table 3.4: RMSE (m) of the target to the safe-zone centre per strategy
+#: Table 3.4 (p. 37): RMSE (m) of the target to the safe-zone centre per strategy
 THESIS_TABLE_3_4 = {"steep": (5.3, 3.8, 0.9, 1.7), "rough": (29.6, 0.3, 4.9, 0.4),
                     "lunar-steep": (15.5, 9.9, 5.4, 4.1), "lunar-rough": (14.5, 4.1, 5.2, 4.1),
                     "lunar-smooth": (32.1, 15.4, 5.4, 5.4)}
