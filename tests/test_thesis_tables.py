@@ -142,6 +142,10 @@ def test_an_excluded_cell_gets_its_sentence_and_an_included_one_does_not(monkeyp
     summary["lunar-smooth"]["ls+dtnr"] = _entry(41, 50, [14.0, 16.0])
     assert any("LS+DTNR on lunar-smooth: ours 82 %" in t and t.endswith("CAUSE-DTNR.")
                for t in difference_sentences(summary))
+    # the runs outside the zone that landed safely anyway are counted (from the runs, not the text)
+    summary["lunar-smooth"]["ls"]["n_outside_true_safe"] = 30
+    assert any("Of its 37 runs without a target in the zone, 30 landed on ground that is safe" in t
+               for t in difference_sentences(summary))
     # a cause found for the thesis's algorithm is not printed under a row of ours
     summary["lunar-smooth"]["ls"]["algorithm"] = "ours"
     assert not any("CAUSE-LS" in t for t in difference_sentences(summary))

@@ -782,6 +782,9 @@ def summarise(rows: list[dict], seed: int = 0) -> dict:
             out[t][s] = {
                 "n": n,
                 "n_no_safe_site": sum(r["status"] != "ok" for r in sr),
+                # designated outside the safe zone, yet safe on the reference DEM (footprint rule)
+                "n_outside_true_safe": sum(r["status"] == "ok" and not r["inside_safe_zone"] and bool(r["true_safe"])
+                                           for r in sr),
                 "safe_probability": k_in / n, "safe_probability_ci95": list(wilson_interval(k_in, n)),
                 "rmse_m": rmse,
                 "rmse_m_ci95": list(bootstrap_rmse(d, np.random.SeedSequence(seed, spawn_key=(ti, si)))),

@@ -58,7 +58,57 @@ THESIS_HALF_UNIT = {("3.2", "roughness"): 0.005, ("3.2", "slope"): 0.05, ("3.3",
 #: the README's Monte Carlo section), keyed ``(table, terrain, column)``; terrain ``None``
 #: applies to every terrain. A sentence is printed only for a cell that is excluded, and
 #: for Tables 3.3-3.4 only where the cell is the thesis's algorithm.
-CAUSES: dict[tuple[str, str | None, str], str] = {}
+_NOT_RUNS = ("Not the run count: with another noise seed (1) and 150 runs (intervals about 40 % narrower) the "
+             "thesis's value is still outside.")
+_RMSE_TERRAIN = ("Our terrain, not the noise nor the run count: without range noise (0 instead of 0.02 m, same "
+                 "seeds) this RMSE changes by at most 0.5 m, and with noise seed 1 and 150 runs by at most 0.5 m "
+                 "(and still excludes the thesis's value); it is where our reconstructed terrain's clear ground "
+                 "lies round the zone's centre (the terrain generator's other seed, terrain_seed 1, moves it by "
+                 "up to 1.2 m on rough and 4.4 m on lunar-rough).")
+CAUSES: dict[tuple[str, str | None, str], str] = {
+    ("3.2", None, "roughness"): (
+        "Our terrain, not the sensor: without range noise (0 instead of 0.02 m, same seeds) our mean roughness "
+        "moves by at most 0.003 m, and with the terrain generator's other seed (terrain_seed 1) by at most "
+        "0.002 m; it is the deterministic relief of our reconstruction (the mounds' ridges, the scaled LOLA "
+        "crops and their texture), not the thesis's DEMs."),
+    ("3.2", None, "slope"): (
+        "Our terrain, not the sensor: without range noise the mean slope is unchanged to 0.1 deg; the terrain "
+        "generator's other seed moves it by up to 1.1 deg (rough)."),
+    ("3.3", None, "ls"): (
+        "The range noise on our terrain: without range noise (same seeds) LS lands in the zone in 50 of 50 runs "
+        "on every thesis terrain, so its misses are cells outside the zone whose noisy slope and roughness "
+        "cost less than the zone's. " + _NOT_RUNS),
+    ("3.3", "steep", "ls"): (
+        "The run count, here: with noise seed 1 and 150 runs LS reaches 83 % [77–88], which holds the thesis's "
+        "88 %; without range noise it lands in the zone in 50 of 50 runs."),
+    ("3.3", "lunar-smooth", "ls+dtnr"): (
+        "The range noise and our rock layout: without range noise (same seeds) LS+DTNR lands in the zone in 50 "
+        "of 50 runs; with noise its misses (seed 0) all go to one clear patch about 45 m west of the zone's "
+        "centre, as far from the few detected rocks as the zone; with the terrain generator's other seed "
+        "(terrain_seed 1) it lands in the zone in 0 of 50. " + _NOT_RUNS),
+    ("3.4", "steep", "ls"): (
+        "Our terrain: without range noise (same seeds) LS lands in the zone every time and its RMSE is still "
+        "7.4 m, and 8.3 m [7.8–8.7] with noise seed 1 over 150 runs: LS's optimum on our mounds lies about "
+        "7 m from the zone's centre."),
+    ("3.4", "rough", "ls"): (
+        "Not the run count nor the noise: with noise seed 1 and 150 runs it is 12.2 m [9.1–15.4], without "
+        "range noise 7.3 m, both below the thesis's; our LS misses land nearer the zone than the thesis's."),
+    ("3.4", "lunar-steep", "ls"): (
+        "Not the run count nor the noise: with noise seed 1 and 150 runs it is 8.5 m [7.6–9.3], without range "
+        "noise 9.3 m, both below the thesis's; our LS misses land nearer the zone than the thesis's."),
+    ("3.4", "lunar-smooth", "ls"): (
+        "The noise-made misses of Table 3.3: without range noise (same seeds) it falls to 7.4 m; with noise "
+        "seed 1 and 150 runs it is 42.8 m [39.7–45.8], still above the thesis's."),
+    ("3.4", "lunar-smooth", "ls+dtnr"): (
+        "The noise-made misses of Table 3.3 (the patch 45 m west): without range noise (same seeds) it falls to "
+        "6.6 m; with noise seed 1 and 150 runs it is 19.2 m [15.8–22.2], still above the thesis's."),
+    ("3.4", "lunar-smooth", "ls+dtns"): (
+        "Not established: with noise seed 1 and 150 runs it is 4.7 m [1.1–7.4], which holds the thesis's "
+        "5.4 m (a few runs at the zone's edge dominate it); the terrain generator's other seed gives 5.8 m."),
+    ("3.4", None, "ls+dtnr"): _RMSE_TERRAIN,
+    ("3.4", None, "ls+dtns"): _RMSE_TERRAIN,
+    ("3.4", None, "ls+dtnr+dtns"): _RMSE_TERRAIN,
+}
 
 
 def thesis_cells(summary) -> list[dict]:
@@ -128,6 +178,12 @@ def difference_sentences(summary) -> list[str]:
         text = (f"{_WHAT[c['table']]}, {what} on {c['terrain']}: ours {f_ours.format(c['ours'])}{unit} "
                 f"[{f_ours.format(c['lo'])}–{f_ours.format(c['hi'])}] over {c['n']} runs, the thesis "
                 f"{f_th.format(c['thesis'])}{unit}, {side} our 95 % {kind} interval.")
+        v = summary[c["terrain"]].get(c["column"], {})
+        out_n = round(v.get("n", 0) * (1 - v.get("safe_probability", 1.0)))
+        if c["table"] == "3.3" and side == "above" and out_n and "n_outside_true_safe" in v:
+            k = v["n_outside_true_safe"]
+            text += (f" Of its {out_n} runs without a target in the zone, {k} landed on ground that is safe on the "
+                     "reference DEM (footprint rule)" + (": a miss of the zone is not always a hazard." if k else "."))
         cause = None
         if c["table"] == "3.2" or c["algorithm"] == "thesis":
             cause = CAUSES.get((c["table"], c["terrain"], c["column"]), CAUSES.get((c["table"], None, c["column"])))
