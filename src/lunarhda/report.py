@@ -65,6 +65,18 @@ _RMSE_TERRAIN = ("Our terrain, not the noise nor the run count: without range no
                  "(and still excludes the thesis's value); it is where our reconstructed terrain's clear ground "
                  "lies round the zone's centre (the terrain generator's other seed, terrain_seed 1, moves it by "
                  "up to 1.2 m on rough and 4.4 m on lunar-rough).")
+
+
+def _ls_rmse_below(seed1: str, noise0: str) -> str:
+    return (f"Not the run count nor the noise: with noise seed 1 and 150 runs it is {seed1}, without range noise "
+            f"{noise0}, both below the thesis's; our LS misses land nearer the zone than the thesis's.")
+
+
+def _noise_misses(where: str, noise0: str, seed1: str) -> str:
+    return (f"The noise-made misses of Table 3.3{where}: without range noise (same seeds) it falls to {noise0}; "
+            f"with noise seed 1 and 150 runs it is {seed1}, still above the thesis's.")
+
+
 CAUSES: dict[tuple[str, str | None, str], str] = {
     ("3.2", None, "roughness"): (
         "Our terrain, not the sensor: without range noise (0 instead of 0.02 m, same seeds) our mean roughness "
@@ -90,18 +102,10 @@ CAUSES: dict[tuple[str, str | None, str], str] = {
         "Our terrain: without range noise (same seeds) LS lands in the zone every time and its RMSE is still "
         "7.4 m, and 8.3 m [7.8–8.7] with noise seed 1 over 150 runs: LS's optimum on our mounds lies about "
         "7 m from the zone's centre."),
-    ("3.4", "rough", "ls"): (
-        "Not the run count nor the noise: with noise seed 1 and 150 runs it is 12.2 m [9.1–15.4], without "
-        "range noise 7.3 m, both below the thesis's; our LS misses land nearer the zone than the thesis's."),
-    ("3.4", "lunar-steep", "ls"): (
-        "Not the run count nor the noise: with noise seed 1 and 150 runs it is 8.5 m [7.6–9.3], without range "
-        "noise 9.3 m, both below the thesis's; our LS misses land nearer the zone than the thesis's."),
-    ("3.4", "lunar-smooth", "ls"): (
-        "The noise-made misses of Table 3.3: without range noise (same seeds) it falls to 7.4 m; with noise "
-        "seed 1 and 150 runs it is 42.8 m [39.7–45.8], still above the thesis's."),
-    ("3.4", "lunar-smooth", "ls+dtnr"): (
-        "The noise-made misses of Table 3.3 (the patch 45 m west): without range noise (same seeds) it falls to "
-        "6.6 m; with noise seed 1 and 150 runs it is 19.2 m [15.8–22.2], still above the thesis's."),
+    ("3.4", "rough", "ls"): _ls_rmse_below("12.2 m [9.1–15.4]", "7.3 m"),
+    ("3.4", "lunar-steep", "ls"): _ls_rmse_below("8.5 m [7.6–9.3]", "9.3 m"),
+    ("3.4", "lunar-smooth", "ls"): _noise_misses("", "7.4 m", "42.8 m [39.7–45.8]"),
+    ("3.4", "lunar-smooth", "ls+dtnr"): _noise_misses(" (the patch 45 m west)", "6.6 m", "19.2 m [15.8–22.2]"),
     ("3.4", "lunar-smooth", "ls+dtns"): (
         "Not established: with noise seed 1 and 150 runs it is 4.7 m [1.1–7.4], which holds the thesis's "
         "5.4 m (a few runs at the zone's edge dominate it); the terrain generator's other seed gives 5.8 m."),
