@@ -241,16 +241,19 @@ def campaign_figures(out_dir: str, rows: list[dict], scenarios: dict) -> list[st
             z = sc.safe_zone
             a.add_patch(Rectangle((z.x_min, z.y_min), z.x_max - z.x_min, z.y_max - z.y_min, fill=False,
                                   ec="yellow", lw=1.8, label="safe zone"))
-            margins = list(dict.fromkeys(r.get("margin", "none") for r in tr))
+            # one marker per margin policy (the thesis's algorithm, margin none, first where it ran)
+            groups = list(dict.fromkeys((r.get("algorithm", "ours"), r.get("margin", "none")) for r in tr))
+            thesis = any(g == "thesis" for g, _ in groups)
             for st in STRATEGIES:
-                for mk, m in zip("o^sDv", margins):   # one marker per margin policy
+                for mk, (g, m) in zip("o^sDv", groups):
                     pts = [(r["x_m"], r["y_m"]) for r in tr if r["strategy"] == st and r["status"] == "ok"
-                           and r.get("margin", "none") == m]
+                           and (r.get("algorithm", "ours"), r.get("margin", "none")) == (g, m)]
                     if pts:
                         p = np.array(pts)
+                        tag = "" if g == "thesis" or (m == "none" and not thesis) else \
+                            (", ours" if thesis else "") + f", margin {m}"
                         a.scatter(p[:, 0], p[:, 1], s=14, c=STRATEGY_COLOURS[st], marker=mk,
-                                  label=STRATEGIES[st].label + ("" if m == "none" else f", margin {m}"),
-                                  edgecolors="k", linewidths=0.3)
+                                  label=STRATEGIES[st].label + tag, edgecolors="k", linewidths=0.3)
             a.set_title(f"{t}: {len({r['run'] for r in tr})} runs")
             a.set_xlabel("x [m]")
             a.set_ylabel("y [m]")
