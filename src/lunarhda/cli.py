@@ -1601,7 +1601,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="built-in terrain (steep, rough, lunar-steep, lunar-rough, lunar-smooth; beyond the "
                         "thesis: rock-carpet, rock-carpet-sparse, rock-carpet-dense, rolling) or a GeoTIFF DEM; "
                         "repeatable")
-    m.add_argument("--all", action="store_true", help="the five built-in terrains (and the report)")
+    m.add_argument("--all", action="store_true",
+                   help="the five thesis terrains: Tables 3.2-3.4 by the thesis's algorithm (margin none, no "
+                        "P(safe)) beside ours, unless --margins, --noise or --min-psafe is given (and the report)")
     m.add_argument("--safe-zone", type=_safe_zone, default=None, metavar="x0,y0,x1,y1",
                    help="safe zone of a DEM file, in its coordinates (m)")
     m.add_argument("--runs", type=_num(int, 1, lo_open=False), default=50)

@@ -21,6 +21,10 @@ the Brier score and the truly-safe fraction of ``psafe`` designations (``summary
 ``calibration``, and the report). Navigation errors (``position_sigma_m``) move the
 touchdown but are not in the predicted P(safe).
 
+With ``CampaignConfig.thesis`` (``lunarhda montecarlo --all`` by default) each measurement is
+also designated by the thesis's algorithm (``thesis_result``: margin none, no P(safe)); its
+records (``algorithm="thesis"``) fill Tables 3.2-3.4, ours stand beside them.
+
 Dask starts its worker processes with ``spawn``: a script that calls ``run_campaign``
 must do so under ``if __name__ == "__main__":``.
 """
