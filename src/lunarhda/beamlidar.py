@@ -210,14 +210,14 @@ def _directions(u: np.ndarray, v: np.ndarray, R: np.ndarray | None) -> np.ndarra
     return b if R is None else b @ R.T
 
 
-def beam_scan(dem: Dem, config: BeamLidarConfig = BeamLidarConfig(), rng=None) -> BeamScan:
+def beam_scan(dem: Dem, config: BeamLidarConfig | None = None, rng=None) -> BeamScan:
     """Simulate one rosette scan of a reference DEM (module docstring).
 
     Parameters
     ----------
     dem : Dem
         The truth.
-    config : BeamLidarConfig
+    config : BeamLidarConfig or None (None: the defaults, ``BeamLidarConfig()``)
     rng : Generator, int or None
         Source of the range and pointing noise.
 
@@ -225,6 +225,7 @@ def beam_scan(dem: Dem, config: BeamLidarConfig = BeamLidarConfig(), rng=None) -
     -------
     BeamScan
     """
+    config = BeamLidarConfig() if config is None else config
     if not isinstance(dem, Dem):
         raise TypeError(f"dem must be a lunarhda Dem, got {type(dem).__name__}")
     if not isinstance(config, BeamLidarConfig):

@@ -718,7 +718,7 @@ class _Selector:
         return score, ok, None, {"planes": 1e3 * (t1 - t0), "hazards": 1e3 * (time.perf_counter() - t1)}
 
 
-def simulate_descent(reference: Dem, config: DescentConfig = DescentConfig(), rng=None, *,
+def simulate_descent(reference: Dem, config: DescentConfig | None = None, rng=None, *,
                      keep_maps: bool = False, progress=None) -> DescentResult:
     """Fly one descent over ``reference`` (module docstring).
 
@@ -726,7 +726,7 @@ def simulate_descent(reference: Dem, config: DescentConfig = DescentConfig(), rn
     ----------
     reference : Dem
         The true terrain (m), NaN = no data.
-    config : DescentConfig
+    config : DescentConfig or None (None: the defaults, ``DescentConfig()``)
     rng : Generator, int or None
         Navigation errors and lidar noise.
     keep_maps : bool
@@ -737,6 +737,7 @@ def simulate_descent(reference: Dem, config: DescentConfig = DescentConfig(), rn
     -------
     DescentResult
     """
+    config = DescentConfig() if config is None else config
     if not isinstance(reference, Dem):
         raise TypeError(f"reference must be a lunarhda Dem, got {type(reference).__name__}")
     if not isinstance(config, DescentConfig):

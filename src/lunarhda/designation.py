@@ -139,7 +139,7 @@ def eligible_mask(fitted: np.ndarray, rocks: np.ndarray, slants: np.ndarray, unk
 
 
 def designate(dem: Dem, planes: SmoothPlanes, maps: HazardMaps, *,
-              clear_footprint: bool = False, p_safe: np.ndarray | None = None,
+              clear_footprint: bool = False, p_safe=None,
               min_psafe: float | None = None, psafe_margin: float = PSAFE_MARGIN) -> Designation:
     """Pick the eligible cell of least integrated cost (first in row-major order on ties).
 

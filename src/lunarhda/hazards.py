@@ -252,17 +252,16 @@ class HazardMaps:
     margins: object | None = None
 
 
-def hazard_maps(slope_rad: np.ndarray, roughness_m: np.ndarray, cell_size_m: float,
-                thresholds: HazardThresholds = HazardThresholds(),
-                strategy="ls+dtnr+dtns", *, distance_scale_m: float,
-                distance_form: str = "inverse", terrain_form: str = "product", margins=None) -> HazardMaps:
+def hazard_maps(slope_rad, roughness_m, cell_size_m, thresholds=None,
+                strategy="ls+dtnr+dtns", *, distance_scale_m, distance_form="inverse",
+                terrain_form="product", margins=None) -> HazardMaps:
     """Terrain, DTNR, DTNS and integrated cost maps from slope and roughness.
 
     Parameters
     ----------
     slope_rad, roughness_m : (rows, cols) float arrays (NaN = unknown)
     cell_size_m : float
-    thresholds : HazardThresholds
+    thresholds : HazardThresholds or None (None: the defaults, ``HazardThresholds()``)
     strategy : str or Strategy
         ``"ls"``, ``"ls+dtnr"``, ``"ls+dtns"``, ``"ls+dtnr+dtns"`` or ``"psafe"`` (whose
         maps are the last one's).
@@ -278,6 +277,7 @@ def hazard_maps(slope_rad: np.ndarray, roughness_m: np.ndarray, cell_size_m: flo
     -------
     HazardMaps
     """
+    thresholds = HazardThresholds() if thresholds is None else thresholds
     strat = get_strategy(strategy)
     if not isinstance(thresholds, HazardThresholds):
         raise TypeError(f"thresholds must be HazardThresholds, got {type(thresholds).__name__}")

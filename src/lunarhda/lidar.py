@@ -246,14 +246,14 @@ def scan_direction_jacobian(theta_rad: np.ndarray, phi_rad: np.ndarray) -> np.nd
     return proj @ dv / nv[..., None]
 
 
-def scan(dem: Dem, config: LidarConfig = LidarConfig(), rng=None) -> LidarScan:
+def scan(dem: Dem, config: LidarConfig | None = None, rng=None) -> LidarScan:
     """Simulate one lidar scan of a reference DEM.
 
     Parameters
     ----------
     dem : Dem
         Reference terrain (the truth).
-    config : LidarConfig
+    config : LidarConfig or None (None: the defaults, ``LidarConfig()``)
     rng : Generator, int or None
         Source of the range and mirror-angle errors.
 
@@ -261,6 +261,7 @@ def scan(dem: Dem, config: LidarConfig = LidarConfig(), rng=None) -> LidarScan:
     -------
     LidarScan
     """
+    config = LidarConfig() if config is None else config
     if not isinstance(dem, Dem):
         raise TypeError(f"dem must be a lunarhda Dem, got {type(dem).__name__}")
     if not isinstance(config, LidarConfig):

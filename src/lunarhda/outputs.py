@@ -103,8 +103,7 @@ def _result_bytes(res, figures: bool, extra) -> int:
 
 
 def write_outputs(res, out: str, *, figures: bool = True, inputs=(), command: str = "",
-                  record: dict | None = None, safe_zone=None, reference=None, points=None,
-                  extra: dict | None = None) -> tuple[list[str], dict]:
+                  record=None, safe_zone=None, reference=None, points=None, extra=None) -> tuple[list[str], dict]:
     """Write a designation's result set into ``out`` (replacing an earlier result set whole).
 
     Parameters

@@ -905,7 +905,7 @@ def _as_dem(data, cell_size_m) -> Dem:
                     f"got {type(data).__name__}" + (f" of shape {arr.shape}" if hasattr(arr, "shape") else ""))
 
 
-def run_hda(data, config: HdaConfig = HdaConfig(), rng=None, *, cell_size_m: float | None = None,
+def run_hda(data, config: HdaConfig | None = None, rng=None, *, cell_size_m: float | None = None,
             progress=None, height_sigma_m=None, noise=None) -> HdaResult:
     """Slope, roughness, cost maps and designation.
 
@@ -917,7 +917,7 @@ def run_hda(data, config: HdaConfig = HdaConfig(), rng=None, *, cell_size_m: flo
         as rioxarray reads a GeoTIFF). A ``PointCloud`` (``lunarhda.read``) is regridded
         first (``run_hda_points``); a camera-frame cloud must be levelled first
         (``lunarhda.level.level_points``).
-    config : HdaConfig
+    config : HdaConfig or None (None: the defaults, ``HdaConfig()``)
     rng : Generator, int or None
         Seeds the LMedS triples.
     cell_size_m : float or None
@@ -934,6 +934,7 @@ def run_hda(data, config: HdaConfig = HdaConfig(), rng=None, *, cell_size_m: flo
     -------
     HdaResult
     """
+    config = HdaConfig() if config is None else config
     if not isinstance(config, HdaConfig):
         raise TypeError(f"config must be an HdaConfig, got {type(config).__name__}")
     from .io.pointcloud import PointCloud
@@ -976,10 +977,8 @@ def dem_as_points(dem: Dem):
     return PointCloud(pts, "terrain", info, u, 1.0, dict(dem.source or {}, regridded_from_dem=True))
 
 
-def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
-                   origin_m: tuple[float, float] | None = None,
-                   shape: tuple[int, int] | None = None, crs: str | None = None,
-                   progress=None, noise=None) -> HdaResult:
+def run_hda_points(points, config: HdaConfig | None = None, rng=None, *, origin_m=None, shape=None,
+                   crs=None, progress=None, noise=None) -> HdaResult:
     """Regrid a point cloud (eq. 1-4), then fit planes, map hazards and designate.
 
     Parameters
@@ -988,7 +987,7 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
         Terrain-frame points, z up, finite. A ``PointCloud`` brings its CRS and units
         (converted to metres; outputs convert back) and its source record; a camera-frame
         one must be levelled first.
-    config : HdaConfig
+    config : HdaConfig or None (None: the defaults, ``HdaConfig()``)
         ``config.gsd_m`` sets the grid spacing (None = mean point spacing).
     rng : Generator, int or None
     origin_m, shape : optional
@@ -1001,6 +1000,7 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
         Measurement model of the points (``TofFrame.noise()``, ``LidarScan.noise``,
         ``SensorNoise``); None: ``config.noise`` decides (module docstring).
     """
+    config = HdaConfig() if config is None else config
     from .io.pointcloud import PointCloud
 
     extra = {}
@@ -1126,18 +1126,21 @@ def _points_geometry(rg: Regridded, pts: np.ndarray) -> SamplingGeometry:
                                         f"point density ({how})")
 
 
-def simulate_single_shot(reference: Dem, lidar: LidarConfig = LidarConfig(),
-                         config: HdaConfig = HdaConfig(), rng=None) -> tuple[LidarScan, HdaResult]:
+def simulate_single_shot(reference: Dem, lidar: LidarConfig | None = None,
+                         config: HdaConfig | None = None, rng=None) -> tuple[LidarScan, HdaResult]:
     """Scan a reference DEM and run the HDA on the measurement (thesis section 3.2).
 
     The grid is the eq. 2 grid centred under the sensor at the eq. 1 GSD unless
     ``config.gsd_m`` is set. With ``noise="auto"`` the height sigma is the scan's own
     model (``LidarScan.noise``: range and mirror-angle noise; not the navigation errors).
+    ``lidar`` and ``config`` None take the defaults, ``LidarConfig()`` and ``HdaConfig()``.
 
     Returns
     -------
     (LidarScan, HdaResult)
     """
+    config = HdaConfig() if config is None else config
+    lidar = LidarConfig() if lidar is None else lidar
     rng = as_rng(rng)
     gsd = config.gsd_m if config.gsd_m is not None else lidar.gsd_m
     check_span((lidar.swath_m, lidar.swath_m), gsd, config)

@@ -1563,11 +1563,9 @@ def _short(v) -> str:
 
 # --------------------------------------------------------------------------- driver
 
-def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
-               workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-               progress: bool = True,
-               site_probability: SiteProbability | Callable | None = None,
-               timeout_s: float = 20.0, before_workers: Callable[[], None] | None = None) -> RegionMapResult:
+def map_region(path, out_dir, config: RegionMapConfig | None = None, *, workers=None, scheduler=None,
+               resume=False, progress=True, site_probability=None, timeout_s=20.0,
+               before_workers=None) -> RegionMapResult:
     """Hazard maps, costs and ranked landing sites of a whole DTM, tile by tile.
 
     Parameters
@@ -1581,7 +1579,7 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
         ``quicklook.png`` and ``regionmap.json``; intermediates in ``out_dir/parts``
         (removed at the end unless ``config.keep_parts``). Must not exist (missing
         folders above it are made), be empty, or hold a region map (with ``resume``).
-    config : RegionMapConfig
+    config : RegionMapConfig or None (None: the defaults, ``RegionMapConfig()``)
     workers : int or None
         0 = in this process; None = one Dask worker per core; ignored with ``scheduler``.
     scheduler : str or None
@@ -1605,6 +1603,7 @@ def map_region(path, out_dir, config: RegionMapConfig = RegionMapConfig(), *,
     -------
     RegionMapResult
     """
+    config = RegionMapConfig() if config is None else config
     if not isinstance(config, RegionMapConfig):
         raise TypeError(f"config must be a RegionMapConfig, got {type(config).__name__}")
     if workers is not None and scheduler is None:

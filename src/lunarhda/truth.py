@@ -51,13 +51,16 @@ class TouchdownTruth:
 
 
 def touchdown_truth(dem: Dem, x_m: float, y_m: float, footprint: Footprint,
-                    thresholds: HazardThresholds = HazardThresholds()) -> TouchdownTruth:
+                    thresholds: HazardThresholds | None = None) -> TouchdownTruth:
     """True slope and deviation under ``footprint`` centred at ``(x_m, y_m)`` (m, ``dem``'s frame).
+
+    ``thresholds`` None takes the defaults, ``HazardThresholds()``.
 
     Not inside the map (the footprint's nodes leave it): ``inside_map=False``, unsafe;
     an unknown node under the footprint, or nodes that hold no plane: unsafe, NaN slope
     and deviation.
     """
+    thresholds = HazardThresholds() if thresholds is None else thresholds
     if not isinstance(dem, Dem):
         raise TypeError(f"dem must be a lunarhda Dem, got {type(dem).__name__}")
     if not isinstance(footprint, Footprint):

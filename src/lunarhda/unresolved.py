@@ -579,9 +579,8 @@ def _zinb_fit(N: np.ndarray, N_neg: np.ndarray, a_c: np.ndarray, e: np.ndarray,
     return pi0, float(min(max(math.exp(th[1]), 0.05), 1e4)), float(math.exp(th[2]))
 
 
-def planted_detectability(points: np.ndarray | None, W: np.ndarray, node_sigma_m: np.ndarray, threshold_m,
-                          origin_m, cell_size_m: float, aspect: float, *, diameters_m: np.ndarray = D_PLANT,
-                          axis_ratio: float = 0.7, block: int | None = None, positions: int = 3) -> np.ndarray:
+def planted_detectability(points, W, node_sigma_m, threshold_m, origin_m, cell_size_m: float, aspect: float, *,
+                          diameters_m=None, axis_ratio=0.7, block=None, positions=3) -> np.ndarray:
     """P(the map sees a rock of diameter D planted here), per cell (``core.unresolved``).
 
     Seen: the rock map flags it (``core.unresolved.planted_detection``: a rock resolved
@@ -613,13 +612,14 @@ def planted_detectability(points: np.ndarray | None, W: np.ndarray, node_sigma_m
     positions : int
         Plants per block side.
 
-    diameters_m : (ND,) float array, m
+    diameters_m : (ND,) float array, m, or None (None: ``D_PLANT``)
         The rock sizes (``diameters``).
 
     Returns
     -------
     (ND, rows, cols) float array (NaN where unknown)
     """
+    diameters_m = D_PLANT if diameters_m is None else diameters_m
     from .core import unresolved as _k
 
     s = float(cell_size_m)
@@ -650,8 +650,8 @@ def planted_detectability(points: np.ndarray | None, W: np.ndarray, node_sigma_m
 def unresolved_rocks(rocks: np.ndarray, residual_m: np.ndarray, known: np.ndarray, cell_size_m: float,
                      detectability: np.ndarray, footprint, thresholds, lander, orientations_rad,
                      orientation_index: np.ndarray, tilt_rad: np.ndarray, evaluable: np.ndarray,
-                     model: RockModel = RockModel(), threshold_m: float = math.nan,
-                     count_mask: np.ndarray | None = None, diameters_m: np.ndarray = D_PLANT) -> UnresolvedRocks:
+                     model: RockModel | None = None, threshold_m: float = math.nan,
+                     count_mask: np.ndarray | None = None, diameters_m: np.ndarray | None = None) -> UnresolvedRocks:
     """``P_unresolved`` per cell (module docstring).
 
     Parameters
@@ -674,7 +674,7 @@ def unresolved_rocks(rocks: np.ndarray, residual_m: np.ndarray, known: np.ndarra
         (``psafe.LanderSafety``); used for the pads.
     evaluable : (rows, cols) bool array
         Cells with a geometric P(safe) (others get 0).
-    model : RockModel
+    model : RockModel or None (None: the defaults, ``RockModel()``)
     threshold_m : float, m
         The rock map's (median) threshold, for the record.
     count_mask : (rows, cols) bool array or None
@@ -682,9 +682,11 @@ def unresolved_rocks(rocks: np.ndarray, residual_m: np.ndarray, known: np.ndarra
         ground a lander could use. The pipeline leaves out slants and their neighbours,
         whose ridges and toes the rock map flags as bumps that are relief, not rocks.
         None = every known cell.
-    diameters_m : (ND,) float array, m
+    diameters_m : (ND,) float array, m, or None (None: ``D_PLANT``)
         The diameters of ``detectability`` (``diameters``).
     """
+    diameters_m = D_PLANT if diameters_m is None else diameters_m
+    model = RockModel() if model is None else model
     from .core import unresolved as _k
 
     s = positive("cell_size_m", cell_size_m)

@@ -46,7 +46,7 @@ from .result import SmoothPlanes
 __all__ = ["fit_planes"]
 
 
-def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None, *,
+def fit_planes(dem: Dem, config: PlaneFitConfig | None = None, rng=None, *,
                frame: MapFrame | None = None) -> SmoothPlanes:
     """LMedS smooth plane, slope and roughness for every cell (thesis eq. 5-13, numba kernel).
 
@@ -58,7 +58,7 @@ def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None, *,
     ----------
     dem : Dem
         Uniform DEM (NaN = unknown).
-    config : PlaneFitConfig
+    config : PlaneFitConfig or None (None: the defaults, ``PlaneFitConfig()``)
     rng : Generator, int or None
         One 32-bit key is drawn from it; it fixes every triple.
     frame : MapFrame or None
@@ -69,6 +69,7 @@ def fit_planes(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(), rng=None, *,
     -------
     SmoothPlanes
     """
+    config = PlaneFitConfig() if config is None else config
     if isinstance(config, PlaneFitConfig) and config.method == "auto" and isinstance(dem, Dem):
         config = config.resolved(frame.map_shape if frame is not None else dem.shape, dem.cell_size_m)
     if isinstance(config, PlaneFitConfig) and config.method == "fast":

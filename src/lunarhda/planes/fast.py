@@ -22,7 +22,7 @@ from .result import SmoothPlanes
 __all__ = ["fit_planes_fast", "robust_blocks"]
 
 
-def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fast"),
+def fit_planes_fast(dem: Dem, config: PlaneFitConfig | None = None,
                     rng=None, *, frame: MapFrame | None = None) -> SmoothPlanes:
     """Full-resolution smooth planes: O(1) least squares, robust fits only where needed.
 
@@ -57,6 +57,7 @@ def fit_planes_fast(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(method="fa
     ``frame``: ``dem`` is a window of a larger map (``planes.frame``); heights are then
     taken relative to ``frame.z_ref_m``, else to ``midrange_m`` of ``dem``.
     """
+    config = PlaneFitConfig(method="fast") if config is None else config
     if isinstance(config, PlaneFitConfig) and config.method != "fast":
         config = replace(config, method="fast")
     fs = prepare_fit(dem, config, rng)

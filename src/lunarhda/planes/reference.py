@@ -132,13 +132,14 @@ def _terrain(nv, d, zc, g):
 
 # --------------------------------------------------------------------------- exact method
 
-def fit_planes_reference(dem: Dem, config: PlaneFitConfig = PlaneFitConfig(),
+def fit_planes_reference(dem: Dem, config: PlaneFitConfig | None = None,
                          rng=None) -> SmoothPlanes:
     """``planes.fit_planes`` (exact method) as a plain per-cell loop (slow; the oracle).
 
     Draws the same triples as the kernel for the same ``rng``, so the two agree cell
     by cell (``tests/test_planes.py``).
     """
+    config = PlaneFitConfig() if config is None else config
     fs = prepare_fit(dem, config, rng)
     t = config.trials
     max_draws = t * config.max_draws_factor
