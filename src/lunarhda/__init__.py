@@ -51,6 +51,7 @@ _EXPORTS = {
     ".footrule": ("FootprintRuleSafety", "footprint_rule_probability"),
     ".beamlidar": ("BeamLidarConfig", "BeamScan", "beam_scan"),
     ".descent": ("DescentConfig", "DescentResult", "simulate_descent"),
+    ".log": ("LunarhdaWarning",),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
 

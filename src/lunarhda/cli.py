@@ -1614,6 +1614,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
+    if category.__name__ == "LunarhdaWarning":   # ours: the same line as the result's own warning
+        _warn(str(message))
+        return
     _warn(f"{' '.join(str(message).split())} ({category.__name__})")
 
 

@@ -23,9 +23,15 @@ best orientation on every cell (``HdaResult.safety``); ``min_psafe`` and the ``p
 strategy use it (``designation``). Where P(safe) cannot be had in ``"auto"`` mode (too
 few returns to estimate the noise, a grid too coarse for the lander's pads) the result
 carries a warning saying so and no P(safe); a strategy that needs it is an error.
+
+Called from outside the package, ``run_hda``, ``run_hda_points`` and
+``simulate_single_shot`` also issue each of the result's warnings as a
+``LunarhdaWarning`` (``lunarhda.log``), and every stage is logged on the ``lunarhda``
+logger.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -40,6 +46,7 @@ from .hazards import DISTANCE_FORMS, TERRAIN_FORMS, HazardMaps, HazardThresholds
 from .core.threads import kernel_threads
 from .lander import Lander, get_lander, lander_for_footprint
 from .lidar import LidarConfig, LidarScan, scan
+from .log import stage, warn_result
 from .margins import MarginPolicy, margin_maps, parse_margin
 from .planes import PlaneFitConfig, SmoothPlanes, fit_planes
 from .psafe import LanderSafety, PsafeConfig, lander_safety
@@ -729,8 +736,18 @@ def _plane_fit_estimate(dem: Dem, config: "HdaConfig") -> float:
 
 
 def _note(progress, message: str, seconds: float | None = None):
-    if progress is not None:
-        progress(message, seconds)
+    stage(progress, message, seconds)
+
+
+def _announces_warnings(fn):
+    """A public entry point: the ``HdaResult`` it returns (alone, or last of a tuple) has
+    its warnings issued as ``LunarhdaWarning`` when the caller is outside the package."""
+    @functools.wraps(fn)
+    def public(*args, **kwargs):
+        out = fn(*args, **kwargs)
+        warn_result((out[-1] if isinstance(out, tuple) else out).warnings)
+        return out
+    return public
 
 
 def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, progress=None, **kw) -> HdaResult:
@@ -905,6 +922,7 @@ def _as_dem(data, cell_size_m) -> Dem:
                     f"got {type(data).__name__}" + (f" of shape {arr.shape}" if hasattr(arr, "shape") else ""))
 
 
+@_announces_warnings
 def run_hda(data, config: HdaConfig | None = None, rng=None, *, cell_size_m: float | None = None,
             progress=None, height_sigma_m=None, noise=None) -> HdaResult:
     """Slope, roughness, cost maps and designation.
@@ -977,6 +995,7 @@ def dem_as_points(dem: Dem):
     return PointCloud(pts, "terrain", info, u, 1.0, dict(dem.source or {}, regridded_from_dem=True))
 
 
+@_announces_warnings
 def run_hda_points(points, config: HdaConfig | None = None, rng=None, *, origin_m=None, shape=None,
                    crs=None, progress=None, noise=None) -> HdaResult:
     """Regrid a point cloud (eq. 1-4), then fit planes, map hazards and designate.
@@ -1126,6 +1145,7 @@ def _points_geometry(rg: Regridded, pts: np.ndarray) -> SamplingGeometry:
                                         f"point density ({how})")
 
 
+@_announces_warnings
 def simulate_single_shot(reference: Dem, lidar: LidarConfig | None = None,
                          config: HdaConfig | None = None, rng=None) -> tuple[LidarScan, HdaResult]:
     """Scan a reference DEM and run the HDA on the measurement (thesis section 3.2).
