@@ -104,7 +104,7 @@ def test_xarray_view_is_north_up_with_a_rioxarray_crs(tmp_path):
     ds = res.to_xarray()
     assert ds["slope"].dims == ("y", "x") and ds["slope"].attrs["units"] == "degree"
     assert np.all(np.diff(ds["y"].values) < 0) and np.all(np.diff(ds["x"].values) > 0)
-    np.testing.assert_array_equal(ds["slope"].values, res.planes.slope_deg[::-1])
+    np.testing.assert_array_equal(ds["slope"].values, res.planes.slope_deg[::-1].astype(np.float32))  # float32 (issue 24)
     hda.write_outputs(res, str(tmp_path / "o"), figures=False)
     with rasterio.open(tmp_path / "o" / "slope_deg.tif") as src:
         assert ds.rio.crs.to_epsg() == src.crs.to_epsg() == 26915

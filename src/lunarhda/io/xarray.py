@@ -7,6 +7,19 @@ output CRS's units, one variable per map with ``units`` and ``long_name``, and, 
 CRS is known, a ``spatial_ref`` coordinate carrying its WKT and the GDAL geotransform
 (the CF ``grid_mapping`` convention rioxarray reads). ``dem_from_dataarray`` takes such
 an array (or any 2-D array with regular ``x``/``y`` coordinates) back to a ``Dem``.
+
+The maps are float32 (as the GeoTIFF writers store them) with the CF encoding
+``_FillValue = NaN`` (so ``rio.nodata`` is NaN and NaN means "not measured"), and the
+masks (``rocks``, ``slants``, ``unknown``, ``eligible``) uint8 0/1 with CF
+``flag_values`` / ``flag_meanings``; ``units``, ``long_name`` and ``grid_mapping`` are
+attributes. All of it survives ``ds[v].rio.to_raster(path)`` and ``ds.to_netcdf(path)``
+(netCDF-3 through scipy, or netCDF-4 through h5netcdf) and reading back.
+
+Examples
+--------
+>>> ds = res.to_xarray()                                    # doctest: +SKIP
+>>> ds["slope"].rio.to_raster("slope.tif")                  # doctest: +SKIP
+>>> ds.to_netcdf("maps.nc")                                 # doctest: +SKIP
 """
 from __future__ import annotations
 
@@ -16,7 +29,7 @@ from ..terrain import Dem
 from .crs import crs_info
 from .errors import require
 
-__all__ = ["result_to_dataset", "dem_from_dataarray", "MAP_VARIABLES"]
+__all__ = ["result_to_dataset", "dem_from_dataarray", "MAP_VARIABLES", "MASK_VARIABLES"]
 
 #: variable name -> (units, long name)
 MAP_VARIABLES = {
@@ -35,6 +48,25 @@ MAP_VARIABLES = {
     "unknown": ("1", "cells without a fitted plane (no measurement)"),
     "eligible": ("1", "cells a lander may be sent to"),
 }
+
+
+#: the 0/1 maps, stored as uint8 flags (no nodata: ``unknown`` says where nothing was measured)
+MASK_VARIABLES = ("rocks", "slants", "unknown", "eligible")
+
+
+def _variable(name: str, arr, grid_mapping: bool):
+    """``(dims, north-up data, attrs, encoding)`` of one map: float32 with a NaN
+    ``_FillValue``, or a uint8 flag for a mask."""
+    units, long = MAP_VARIABLES[name]
+    attrs = {"units": units, "long_name": long}
+    if grid_mapping:
+        attrs["grid_mapping"] = "spatial_ref"
+    a = np.asarray(arr)[::-1]
+    if name in MASK_VARIABLES:
+        attrs.update(flag_values=np.array([0, 1], np.uint8), flag_meanings="no yes")
+        return ("y", "x"), np.ascontiguousarray(a, dtype=np.uint8), attrs, {"dtype": "uint8"}
+    return ("y", "x"), np.ascontiguousarray(a, dtype=np.float32), attrs, {"dtype": "float32",
+                                                                          "_FillValue": np.float32(np.nan)}
 
 
 def _arrays(res) -> dict:
@@ -60,14 +92,13 @@ def result_to_dataset(res):
     unit = info.unit_name if info is not None else "metre"
     coords = {"x": ("x", x, {"units": unit, "long_name": "x of cell centres", "axis": "X"}),
               "y": ("y", y, {"units": unit, "long_name": "y of cell centres (north-up)", "axis": "Y"})}
-    data_vars = {}
+    data_vars, encodings = {}, {}
     for name, arr in _arrays(res).items():
-        units, long = MAP_VARIABLES[name]
-        attrs = {"units": units, "long_name": long}
-        if info is not None:
-            attrs["grid_mapping"] = "spatial_ref"
-        data_vars[name] = (("y", "x"), np.ascontiguousarray(np.asarray(arr)[::-1]), attrs)
+        dims, data, attrs, encodings[name] = _variable(name, arr, info is not None)
+        data_vars[name] = (dims, data, attrs)
     ds = xr.Dataset(data_vars, coords=coords)
+    for name, enc in encodings.items():
+        ds[name].encoding.update(enc)
     if info is not None:
         s = float(dem.cell_size_m / u)
         gt = " ".join(repr(float(v)) for v in (x[0] - 0.5 * s, s, 0.0, y[0] + 0.5 * s, 0.0, -s))
