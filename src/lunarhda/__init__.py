@@ -52,6 +52,7 @@ _EXPORTS = {
     ".beamlidar": ("BeamLidarConfig", "BeamScan", "beam_scan"),
     ".descent": ("DescentConfig", "DescentResult", "simulate_descent"),
     ".log": ("LunarhdaWarning",),
+    ".stream": ("FrameStream", "StreamFrame"),
 }
 _WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
 

@@ -1,4 +1,4 @@
-"""Command line: ``lunarhda demo | scan | designate | montecarlo | experiment | map | descent | warmup``.
+"""Command line: ``lunarhda demo | scan | designate | stream | montecarlo | experiment | map | descent | warmup``.
 
 The CLI parses arguments and calls the library; defaults come from the configuration
 dataclasses. Its contract:
@@ -1451,6 +1451,85 @@ EPILOG = ("exit codes: 0 success, 3 no safe site, 1 bad input or runtime error, 
           "130 interrupted, 143 terminated")
 
 
+def _add_stream_parser(sub, dflt):
+    from .stream import STREAM_LEVELS
+
+    g = sub.add_parser("stream", help="every PointCloud2 message of a bag topic, in order, fused frame by frame "
+                                      "(map, P(safe) and target after each)", epilog=EPILOG)
+    g.add_argument("bag", help="ROS 1 .bag, or a ROS 2 bag (directory, .db3 or .mcap)")
+    g.add_argument("--topic", default=None, help="PointCloud2 topic (required when the bag has several)")
+    g.add_argument("--out", required=True, help="output directory")
+    g.add_argument("--level", choices=STREAM_LEVELS, default="estimate",
+                   help="sensor frame to level frame, from the first frame and kept (a static sensor): estimate "
+                        "(its dominant plane declared level; default), camera-down, or none (terrain-frame points)")
+    g.add_argument("--gsd", type=_num(float, 0), default=None, metavar="M",
+                   help="grid spacing, m (default: the first frame's mean point spacing)")
+    g.add_argument("--pad", type=_num(float, 0, lo_open=False), default=0.0, metavar="M",
+                   help="margin around the first frame's extent, m (later frames may reach it)")
+    g.add_argument("--max-points", type=_num(int, 16, lo_open=False), default=50_000_000, metavar="N",
+                   help="refuse messages of more points (default %(default)s)")
+    _add_hda_options(g, dflt)
+    _add_psafe_options(g, dflt)
+    _add_common(g)
+    g.set_defaults(func=cmd_stream)
+
+
+def cmd_stream(a) -> int:
+    """``lunarhda stream BAG``: one read of the bag, every message of the topic in order into a
+    ``FrameStream``; result.json gets the per-frame records and timings (``stream``), the
+    rasters and vectors are the last frame's fused map, through ``write_outputs``."""
+    from .io import OutputDir
+    from .io.bag import iter_bag_points
+    from .outputs import write_outputs
+    from .stream import FrameStream
+
+    cfg = _hda_config(a, gsd=a.gsd)
+    OutputDir(a.out, inputs=[a.bag])          # check --out before the work
+    reporter = _Reporter(enabled=True)
+
+    def work():
+        fs = FrameStream(cfg, level=a.level, pad_m=a.pad, rng=a.seed)
+        frames, info, t_start = [], {}, time.perf_counter()
+        reporter(f"reading {a.bag}")
+        t0 = time.perf_counter()
+        for pts, info in iter_bag_points(a.bag, a.topic, a.max_points):
+            read_ms = 1e3 * (time.perf_counter() - t0)
+            last = frames[-1]["timings_ms"]["total"] / 1e3 if frames else None
+            reporter(f"frame {info['index'] + 1}/{info['messages']} of {info['topic']}", last)
+            f = fs.add(pts, timestamp_ns=info["timestamp_ns"])
+            rec = f.to_record()          # its warnings in it; the last frame's are printed
+            rec["timings_ms"] = {"read": round(read_ms, 3), **rec["timings_ms"]}
+            rec["timings_ms"]["total"] = round(rec["timings_ms"]["total"] + read_ms, 3)
+            frames.append(rec)
+            t0 = time.perf_counter()
+        return fs, frames, info, 1e3 * (time.perf_counter() - t_start)
+
+    fs, frames, info, wall_ms = _interruptible(work, reporter)
+    res = fs.last.result
+    summary = _summary(res)
+    record = res.to_record()
+    acc = fs.accumulator
+    totals = [fr["timings_ms"]["total"] for fr in frames]
+    record["stream"] = {
+        "bag": os.path.abspath(a.bag), "topic": info["topic"], "messages": info["messages"],
+        "frames_fused": fs.n_frames, "bag_reads": 1, "level": a.level,
+        "grid": {"origin_m": list(acc.origin_m), "shape": list(acc.shape), "cell_size_m": acc.cell_size_m},
+        "wall_ms": round(wall_ms, 3), "frame_ms_median": round(float(sorted(totals)[len(totals) // 2]), 3),
+        "frames": frames}
+    files, record = write_outputs(res, a.out, figures=not a.no_figures, inputs=[a.bag], command="stream",
+                                  record=record)
+    for w in record["warnings"]:
+        _warn(w)
+    if a.json:
+        _emit(json.dumps(record, indent=2))
+        return _status_code(res)
+    ok = sum(fr["status"] == "ok" for fr in frames)
+    _emit(summary + f"\nstream     {fs.n_frames} frames of {info['topic']} in one read of the bag "
+          f"({ok} with a safe site; median {record['stream']['frame_ms_median']:.0f} ms a frame)"
+          f"\nwrote {len(files)} files to {os.path.abspath(a.out)}")
+    return _status_code(res)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .io.geotiff import Z_UNITS
     from .io.registry import FORMATS
@@ -1604,6 +1683,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_map_parser(sub)
     _add_descent_parser(sub)
+    _add_stream_parser(sub, dflt)
     w = sub.add_parser("warmup", help="compile the numba kernels of the commands into the cache once "
                                       "(make demo runs it); a second run only checks", epilog=EPILOG)
     w.add_argument("commands", nargs="*", metavar="COMMAND",

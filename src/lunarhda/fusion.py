@@ -49,11 +49,13 @@ class DemAccumulator:
         self.noise_descriptions: list[str] = []
         self.last_update_ms = 0.0
 
-    def add(self, points: np.ndarray, noise=None) -> int:
+    def add(self, points: np.ndarray, noise=None, *, point_sigmas=None) -> int:
         """Splat one frame's (N, 3) points (m); returns how many fell on the grid.
 
         ``noise`` (RayNoise, SensorNoise or EmpiricalNoise, for this frame's points) feeds
         ``sampling()``; a frame added without one makes ``sampling()`` refuse.
+        ``point_sigmas``: an ``EmpiricalNoise``'s per-return sigmas when already known
+        (``EmpiricalNoise.local_fields``), as ``regrid`` passes them.
         """
         t0 = time.perf_counter()
         pts = as_points("points", points)
@@ -62,7 +64,7 @@ class DemAccumulator:
             E, W, used, M = splat_moments(pts, np.zeros((0, 6)), *args)
             self.frames_without_noise.append(self.n_frames)
         elif isinstance(noise, NOISE_MODELS):
-            E, W, used, M, desc = splat_with_noise(pts, noise, *args)
+            E, W, used, M, desc = splat_with_noise(pts, noise, *args, point_sigmas)
             self.noise_descriptions.append(desc)
         else:
             raise TypeError(f"noise must be None or one of {', '.join(c.__name__ for c in NOISE_MODELS)}, "
@@ -75,8 +77,12 @@ class DemAccumulator:
         self.last_update_ms = 1e3 * (time.perf_counter() - t0)
         return int(used)
 
-    def sampling(self, model: SamplingModel = SamplingModel()) -> Sampling:
-        """Per-cell height sigma of the fused mean and the return counts (all frames)."""
+    def sampling(self, model: SamplingModel = SamplingModel(), relief_slope_map=None) -> Sampling:
+        """Per-cell height sigma of the fused mean and the return counts (all frames).
+
+        ``relief_slope_map``: the terrain's relief slope per node for the interpolation
+        term (``sampling.relief_map``, fused over the frames), as ``regrid`` passes it
+        when ``model.relief_slope == "auto"``."""
         if self.frames_without_noise:
             raise ValueError(f"frame(s) {', '.join(map(str, self.frames_without_noise))} were added "
                              f"without a noise model; pass noise= to add() for every frame")
@@ -84,7 +90,7 @@ class DemAccumulator:
             raise ValueError("no frame added yet")
         desc = "; ".join(sorted(set(self.noise_descriptions)))
         return sampling_from_moments(self.dem().z_m, self.W, self.moments, self.cell_size_m,
-                                     model, f"{self.n_frames} frames ({desc})")
+                                     model, f"{self.n_frames} frames ({desc})", relief_slope_map)
 
     def dem(self, crs: str | None = None) -> Dem:
         """The fused DEM, ``Z = E / W`` (NaN where nothing landed)."""

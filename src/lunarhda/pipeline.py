@@ -1082,6 +1082,32 @@ def run_hda_points(points, config: HdaConfig | None = None, rng=None, *, origin_
                     sigma=sigma, **extra)
 
 
+def run_fused(acc, config: HdaConfig, rng, *, n_used: int, points_xy=None, relief_slope_map=None,
+              progress=None, level=None, level_report=None) -> HdaResult:
+    """The stages after the regrid on a ``fusion.DemAccumulator``'s fused map
+    (``stream.FrameStream``): what ``run_hda_points`` does with its ``Regridded``.
+
+    The sigma is the fused mean's (``acc.sampling``) when every frame was added with a
+    noise model, else estimated from the fused DEM (``config.noise``); ``points_xy`` are
+    the returns the unresolved-rock model plants among, ``n_used`` the returns on the grid,
+    ``relief_slope_map`` the fused relief of the interpolation term (``regrid``'s).
+    """
+    dem = acc.dem()
+    check_grid(dem.shape, dem.cell_size_m, config)
+    samp = (acc.sampling(config.sampling, relief_slope_map) if acc.n_frames and not acc.frames_without_noise
+            else None)
+    rg = Regridded(dem, acc.W.copy(), int(n_used), 0, samp, points_xy)
+    if config.noise == "none":
+        sigma = (None, None, "none (noise='none')", ())
+    elif samp is not None:
+        sigma = (samp.height_sigma_m, samp, samp.noise, ())
+    else:
+        sigma = _sigma_for_dem(dem, config, None)
+    geom = _points_geometry(rg, np.zeros((0, 3)))
+    return _run_dem(dem, config, rng, rg, None, progress, geometry=geom, sigma=sigma, level=level,
+                    level_report=level_report, source={"format": "stream", "frames": acc.n_frames})
+
+
 def _check_strip(pts: np.ndarray, config: "HdaConfig") -> None:
     """Refuse points that lie along a line or a strip narrower than the footprint in any
     direction (the principal axes of x, y), not only along x or y: no site fits on them,

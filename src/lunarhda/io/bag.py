@@ -4,10 +4,12 @@ The decoder reads x, y, z from the message's ``fields`` (name, offset, datatype)
 ``point_step``, ``row_step`` (rows may be padded) and ``is_bigendian``, each checked
 against the data length. Messages are chosen by topic and index (negative indices count
 from the end: -1 is the last message, as in Python), or by the time nearest to
-``time_ns``; the bag is streamed, never loaded whole.
+``time_ns``; the bag is streamed, never loaded whole. ``iter_bag_points`` yields every
+message of a topic in order from one open of the bag (``lunarhda stream``).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -15,7 +17,8 @@ import numpy as np
 
 from .errors import InputError, require
 
-__all__ = ["decode_pointcloud2", "read_bag_points", "write_pointcloud2_bag", "POINTFIELD_TYPES"]
+__all__ = ["decode_pointcloud2", "read_bag_points", "iter_bag_points", "write_pointcloud2_bag",
+           "POINTFIELD_TYPES"]
 
 #: sensor_msgs/PointField datatypes
 POINTFIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
@@ -83,61 +86,101 @@ def read_bag_points(path, topic: str | None = None, index: int = 0,
     info : dict with topic, index (the resolved, non-negative one), messages (on the
         topic), timestamp_ns, frame_id
     """
+    path = os.fspath(path)
+    with _open_bag(path) as reader:
+        conns, total = _topic_connections(reader, path, topic)
+        if time_ns is None:
+            if not -total <= index < total:
+                raise InputError(f"{path}: message index {index} out of range: topic {conns[0].topic} "
+                                 f"has {total} messages (0..{total - 1}, or -{total}..-1 from the end)")
+            want = index % total
+        chosen = None
+        for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
+            if time_ns is None:
+                if i == want:
+                    chosen = (i, conn, t, raw)
+                    break
+            elif chosen is None or abs(t - time_ns) < abs(chosen[2] - time_ns):
+                chosen = (i, conn, t, raw)
+        if chosen is None:
+            raise InputError(f"{path}: topic {conns[0].topic} ended before message {index}")
+        i, conn, t, raw = chosen
+        if time_ns is not None:
+            t_first, t_last = reader.start_time, reader.end_time
+            if not t_first - 10 ** 9 <= time_ns <= t_last + 10 ** 9:
+                raise InputError(f"{path}: --time-ns {time_ns} is outside the bag's messages "
+                                 f"({t_first}..{t_last} ns)")
+        return _decoded(reader, path, (i, conn, t, raw), total, max_points)
+
+
+def _decoded(reader, path: str, message, total: int, max_points, label: str = ""):
+    """``(points, info)`` of one ``(index, connection, time, raw)`` message of ``reader``;
+    its size is checked against ``max_points`` before decoding."""
+    from .errors import check_points
+
+    i, conn, t, raw = message
+    msg = reader.deserialize(raw, conn.msgtype)
+    check_points(path, int(msg.height) * int(msg.width), max_points)
+    try:
+        pts = decode_pointcloud2(msg)
+    except ValueError as exc:
+        raise InputError(f"{path}: {label}{exc}") from None
+    return pts, {"topic": conn.topic, "index": i, "messages": total, "timestamp_ns": int(t),
+                 "frame_id": getattr(msg.header, "frame_id", "")}
+
+
+@contextlib.contextmanager
+def _open_bag(path: str):
+    """One open of a bag with rosbags' ``AnyReader``; a missing bag or any error of the
+    reader (its own ReaderError, AnyReaderError, struct errors) as one-line ``InputError``."""
     require("rosbags", "ros", "reading ROS bags")
     from rosbags.highlevel import AnyReader
 
-    path = os.fspath(path)
     if not os.path.exists(path):
         raise InputError(f"bag not found: {path}")
     try:
         with AnyReader([Path(path)], default_typestore=_typestore()) as reader:
-            conns = [c for c in reader.connections if c.msgtype == PC2 and (topic is None or c.topic == topic)]
-            if not conns:
-                have = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
-                what = f"PointCloud2 topic {topic!r}" if topic else "PointCloud2 topic"
-                raise InputError(f"{path}: no {what}; the bag has: {', '.join(have) or 'nothing'}")
-            if topic is None and len({c.topic for c in conns}) > 1:
-                raise InputError(f"{path}: several PointCloud2 topics ({', '.join(sorted({c.topic for c in conns}))}); "
-                                 "choose one with --topic")
-            total = sum(int(c.msgcount) for c in conns)
-            if total == 0:
-                raise InputError(f"{path}: topic {conns[0].topic} has no messages")
-            if time_ns is None:
-                if not -total <= index < total:
-                    raise InputError(f"{path}: message index {index} out of range: topic {conns[0].topic} "
-                                     f"has {total} messages (0..{total - 1}, or -{total}..-1 from the end)")
-                want = index % total
-            chosen = None
-            for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
-                if time_ns is None:
-                    if i == want:
-                        chosen = (i, conn, t, raw)
-                        break
-                elif chosen is None or abs(t - time_ns) < abs(chosen[2] - time_ns):
-                    chosen = (i, conn, t, raw)
-            if chosen is None:
-                raise InputError(f"{path}: topic {conns[0].topic} ended before message {index}")
-            i, conn, t, raw = chosen
-            if time_ns is not None:
-                t_first, t_last = reader.start_time, reader.end_time
-                if not t_first - 10 ** 9 <= time_ns <= t_last + 10 ** 9:
-                    raise InputError(f"{path}: --time-ns {time_ns} is outside the bag's messages "
-                                     f"({t_first}..{t_last} ns)")
-            msg = reader.deserialize(raw, conn.msgtype)
-            from .errors import check_points
-
-            check_points(path, int(msg.height) * int(msg.width), max_points)
-    except InputError:
+            yield reader
+    except (InputError, GeneratorExit):
         raise
-    except Exception as exc:  # rosbags raises its own ReaderError, AnyReaderError, struct errors
+    except Exception as exc:
         msg_ = " ".join(str(exc).split())
         raise InputError(f"{path}: cannot read bag ({type(exc).__name__}: {msg_})") from None
-    try:
-        pts = decode_pointcloud2(msg)
-    except ValueError as exc:
-        raise InputError(f"{path}: {exc}") from None
-    return pts, {"topic": conn.topic, "index": i, "messages": total, "timestamp_ns": int(t),
-                 "frame_id": getattr(msg.header, "frame_id", "")}
+
+
+def _topic_connections(reader, path: str, topic: str | None):
+    """The PointCloud2 connections of ``topic`` (or of the bag's only PointCloud2 topic)
+    and their message count; an ``InputError`` naming what the bag has otherwise."""
+    conns = [c for c in reader.connections if c.msgtype == PC2 and (topic is None or c.topic == topic)]
+    if not conns:
+        have = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections})
+        what = f"PointCloud2 topic {topic!r}" if topic else "PointCloud2 topic"
+        raise InputError(f"{path}: no {what}; the bag has: {', '.join(have) or 'nothing'}")
+    if topic is None and len({c.topic for c in conns}) > 1:
+        raise InputError(f"{path}: several PointCloud2 topics ({', '.join(sorted({c.topic for c in conns}))}); "
+                         "choose one with --topic")
+    total = sum(int(c.msgcount) for c in conns)
+    if total == 0:
+        raise InputError(f"{path}: topic {conns[0].topic} has no messages")
+    return conns, total
+
+
+def iter_bag_points(path, topic: str | None = None, max_points: int | None = None):
+    """Every PointCloud2 message of a topic, in bag order, from ONE open of the bag.
+
+    Yields
+    ------
+    points : (N, 3) float array (NaN rows kept)
+    info : dict with topic, index, messages (on the topic), timestamp_ns, frame_id
+
+    The bag stays open while the generator runs (close it, or run it out, to release it).
+    Errors are ``InputError`` as in ``read_bag_points``.
+    """
+    path = os.fspath(path)
+    with _open_bag(path) as reader:
+        conns, total = _topic_connections(reader, path, topic)
+        for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
+            yield _decoded(reader, path, (i, conn, t, raw), total, max_points, f"message {i}: ")
 
 
 def write_pointcloud2_bag(path, topic: str, clouds: list[np.ndarray], *, big_endian: bool = False,
