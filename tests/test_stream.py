@@ -193,3 +193,19 @@ def test_bad_frames_are_refused():
         fs.add(np.full((100, 3), np.nan))
     with pytest.raises(ValueError, match="origin_m and shape together"):
         hda.FrameStream(origin_m=(0, 0))
+
+
+def test_a_posed_frame_is_placed_by_its_pose():
+    """Camera-frame points and the pose they were seen from give the terrain points' map."""
+    from lunarhda.level import frame_from_pose
+    from lunarhda.regrid import grid_for_points
+
+    pts = _terrain_points(np.random.default_rng(4))
+    pose = ((6.0, 5.0, 20.0), tuple(np.deg2rad([2.0, -3.0, 30.0])))
+    cam = frame_from_pose(*pose).invert(pts)
+    origin, shape = grid_for_points(pts, 0.5)
+    cfg = hda.HdaConfig(gsd_m=0.5, noise="none")
+    posed = hda.FrameStream(cfg, origin_m=origin, shape=shape, rng=0).add(cam, pose)
+    flat = hda.FrameStream(cfg, level="none", origin_m=origin, shape=shape, rng=0).add(pts)
+    np.testing.assert_allclose(posed.dem.z_m, flat.dem.z_m, atol=1e-9, equal_nan=True)
+    assert posed.result.level_report["mode"] == "pose"

@@ -1480,6 +1480,7 @@ def cmd_stream(a) -> int:
     rasters and vectors are the last frame's fused map, through ``write_outputs``."""
     from .io import OutputDir
     from .io.bag import iter_bag_points
+    from .log import stage
     from .outputs import write_outputs
     from .stream import FrameStream
 
@@ -1490,12 +1491,12 @@ def cmd_stream(a) -> int:
     def work():
         fs = FrameStream(cfg, level=a.level, pad_m=a.pad, rng=a.seed)
         frames, info, t_start = [], {}, time.perf_counter()
-        reporter(f"reading {a.bag}")
+        stage(reporter, f"reading {a.bag}")          # logged, and told to the reporter
         t0 = time.perf_counter()
         for pts, info in iter_bag_points(a.bag, a.topic, a.max_points):
             read_ms = 1e3 * (time.perf_counter() - t0)
             last = frames[-1]["timings_ms"]["total"] / 1e3 if frames else None
-            reporter(f"frame {info['index'] + 1}/{info['messages']} of {info['topic']}", last)
+            stage(reporter, f"frame {info['index'] + 1}/{info['messages']} of {info['topic']}", last)
             f = fs.add(pts, timestamp_ns=info["timestamp_ns"])
             rec = f.to_record()          # its warnings in it; the last frame's are printed
             rec["timings_ms"] = {"read": round(read_ms, 3), **rec["timings_ms"]}
