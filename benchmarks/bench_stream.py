@@ -15,11 +15,12 @@ over the K frames (Kinect settings: 0.2 m footprint, 10 deg / 0.02 m, 0.01 m gri
 planes) with the median of each per-frame stage (level, fuse, hda) after the first frame
 (which pays the kernels' first calls).
 
-Measured on this project's shared 2-core machine (2026-12-22, K = 5, 5 repeats, with a
-test process busy on the other core): read 0.50 s a bag one message at a time against
-0.16 s streamed (3.1x); the ratio grows with K (the rescans are quadratic). FrameStream on
-the full Kinect frame: the first frame 10.7 s (first calls of the kernels in the process),
-then a median 4.0 s a frame (level 0.05 s, fuse 0.85 s, hda 3.1 s); every frame "ok".
+Measured on this project's shared 2-core machine (2026-12-22, K = 5, 5 repeats, load
+average 1.5): read 0.185 s a bag one message at a time against 0.062 s streamed (3.0x);
+the ratio grows with K (the rescans are quadratic). FrameStream on the full Kinect frame:
+the first frame 3.3 s (first calls of the kernels in the process), then a median 1.49 s a
+frame (level 0.016 s, fuse 0.29 s, hda 1.19 s); every frame "ok". A run beside a test
+process gave 0.50 / 0.16 s (3.1x) and 4.0 s a frame: the ratio holds, the seconds swing.
 """
 from __future__ import annotations
 
