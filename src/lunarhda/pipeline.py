@@ -23,9 +23,15 @@ best orientation on every cell (``HdaResult.safety``); ``min_psafe`` and the ``p
 strategy use it (``designation``). Where P(safe) cannot be had in ``"auto"`` mode (too
 few returns to estimate the noise, a grid too coarse for the lander's pads) the result
 carries a warning saying so and no P(safe); a strategy that needs it is an error.
+
+Called from outside the package, ``run_hda``, ``run_hda_points`` and
+``simulate_single_shot`` also issue each of the result's warnings as a
+``LunarhdaWarning`` (``lunarhda.log``), and every stage is logged on the ``lunarhda``
+logger.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -40,6 +46,7 @@ from .hazards import DISTANCE_FORMS, TERRAIN_FORMS, HazardMaps, HazardThresholds
 from .core.threads import kernel_threads
 from .lander import Lander, get_lander, lander_for_footprint
 from .lidar import LidarConfig, LidarScan, scan
+from .log import stage, warn_result
 from .margins import MarginPolicy, margin_maps, parse_margin
 from .planes import PlaneFitConfig, SmoothPlanes, fit_planes
 from .psafe import LanderSafety, PsafeConfig, lander_safety
@@ -729,8 +736,18 @@ def _plane_fit_estimate(dem: Dem, config: "HdaConfig") -> float:
 
 
 def _note(progress, message: str, seconds: float | None = None):
-    if progress is not None:
-        progress(message, seconds)
+    stage(progress, message, seconds)
+
+
+def _announces_warnings(fn):
+    """A public entry point: the ``HdaResult`` it returns (alone, or last of a tuple) has
+    its warnings issued as ``LunarhdaWarning`` when the caller is outside the package."""
+    @functools.wraps(fn)
+    def public(*args, **kwargs):
+        out = fn(*args, **kwargs)
+        warn_result((out[-1] if isinstance(out, tuple) else out).warnings)
+        return out
+    return public
 
 
 def _run_dem(dem: Dem, config: HdaConfig, rng, regridded=None, timings=None, progress=None, **kw) -> HdaResult:
@@ -905,7 +922,8 @@ def _as_dem(data, cell_size_m) -> Dem:
                     f"got {type(data).__name__}" + (f" of shape {arr.shape}" if hasattr(arr, "shape") else ""))
 
 
-def run_hda(data, config: HdaConfig = HdaConfig(), rng=None, *, cell_size_m: float | None = None,
+@_announces_warnings
+def run_hda(data, config: HdaConfig | None = None, rng=None, *, cell_size_m: float | None = None,
             progress=None, height_sigma_m=None, noise=None) -> HdaResult:
     """Slope, roughness, cost maps and designation.
 
@@ -917,7 +935,7 @@ def run_hda(data, config: HdaConfig = HdaConfig(), rng=None, *, cell_size_m: flo
         as rioxarray reads a GeoTIFF). A ``PointCloud`` (``lunarhda.read``) is regridded
         first (``run_hda_points``); a camera-frame cloud must be levelled first
         (``lunarhda.level.level_points``).
-    config : HdaConfig
+    config : HdaConfig or None (None: the defaults, ``HdaConfig()``)
     rng : Generator, int or None
         Seeds the LMedS triples.
     cell_size_m : float or None
@@ -934,6 +952,7 @@ def run_hda(data, config: HdaConfig = HdaConfig(), rng=None, *, cell_size_m: flo
     -------
     HdaResult
     """
+    config = HdaConfig() if config is None else config
     if not isinstance(config, HdaConfig):
         raise TypeError(f"config must be an HdaConfig, got {type(config).__name__}")
     from .io.pointcloud import PointCloud
@@ -976,10 +995,9 @@ def dem_as_points(dem: Dem):
     return PointCloud(pts, "terrain", info, u, 1.0, dict(dem.source or {}, regridded_from_dem=True))
 
 
-def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
-                   origin_m: tuple[float, float] | None = None,
-                   shape: tuple[int, int] | None = None, crs: str | None = None,
-                   progress=None, noise=None) -> HdaResult:
+@_announces_warnings
+def run_hda_points(points, config: HdaConfig | None = None, rng=None, *, origin_m=None, shape=None,
+                   crs=None, progress=None, noise=None) -> HdaResult:
     """Regrid a point cloud (eq. 1-4), then fit planes, map hazards and designate.
 
     Parameters
@@ -988,7 +1006,7 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
         Terrain-frame points, z up, finite. A ``PointCloud`` brings its CRS and units
         (converted to metres; outputs convert back) and its source record; a camera-frame
         one must be levelled first.
-    config : HdaConfig
+    config : HdaConfig or None (None: the defaults, ``HdaConfig()``)
         ``config.gsd_m`` sets the grid spacing (None = mean point spacing).
     rng : Generator, int or None
     origin_m, shape : optional
@@ -1001,6 +1019,7 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
         Measurement model of the points (``TofFrame.noise()``, ``LidarScan.noise``,
         ``SensorNoise``); None: ``config.noise`` decides (module docstring).
     """
+    config = HdaConfig() if config is None else config
     from .io.pointcloud import PointCloud
 
     extra = {}
@@ -1061,6 +1080,32 @@ def run_hda_points(points, config: HdaConfig = HdaConfig(), rng=None, *,
         extra["warnings"] = tuple(extra.get("warnings", ())) + rg_warn
     return _run_dem(rg.dem, config, rng, rg, {"regrid": 1e3 * (t1 - t0)}, progress, geometry=geom,
                     sigma=sigma, **extra)
+
+
+def run_fused(acc, config: HdaConfig, rng, *, n_used: int, points_xy=None, relief_slope_map=None,
+              progress=None, level=None, level_report=None) -> HdaResult:
+    """The stages after the regrid on a ``fusion.DemAccumulator``'s fused map
+    (``stream.FrameStream``): what ``run_hda_points`` does with its ``Regridded``.
+
+    The sigma is the fused mean's (``acc.sampling``) when every frame was added with a
+    noise model, else estimated from the fused DEM (``config.noise``); ``points_xy`` are
+    the returns the unresolved-rock model plants among, ``n_used`` the returns on the grid,
+    ``relief_slope_map`` the fused relief of the interpolation term (``regrid``'s).
+    """
+    dem = acc.dem()
+    check_grid(dem.shape, dem.cell_size_m, config)
+    samp = (acc.sampling(config.sampling, relief_slope_map) if acc.n_frames and not acc.frames_without_noise
+            else None)
+    rg = Regridded(dem, acc.W.copy(), int(n_used), 0, samp, points_xy)
+    if config.noise == "none":
+        sigma = (None, None, "none (noise='none')", ())
+    elif samp is not None:
+        sigma = (samp.height_sigma_m, samp, samp.noise, ())
+    else:
+        sigma = _sigma_for_dem(dem, config, None)
+    geom = _points_geometry(rg, np.zeros((0, 3)))
+    return _run_dem(dem, config, rng, rg, None, progress, geometry=geom, sigma=sigma, level=level,
+                    level_report=level_report, source={"format": "stream", "frames": acc.n_frames})
 
 
 def _check_strip(pts: np.ndarray, config: "HdaConfig") -> None:
@@ -1126,18 +1171,22 @@ def _points_geometry(rg: Regridded, pts: np.ndarray) -> SamplingGeometry:
                                         f"point density ({how})")
 
 
-def simulate_single_shot(reference: Dem, lidar: LidarConfig = LidarConfig(),
-                         config: HdaConfig = HdaConfig(), rng=None) -> tuple[LidarScan, HdaResult]:
+@_announces_warnings
+def simulate_single_shot(reference: Dem, lidar: LidarConfig | None = None,
+                         config: HdaConfig | None = None, rng=None) -> tuple[LidarScan, HdaResult]:
     """Scan a reference DEM and run the HDA on the measurement (thesis section 3.2).
 
     The grid is the eq. 2 grid centred under the sensor at the eq. 1 GSD unless
     ``config.gsd_m`` is set. With ``noise="auto"`` the height sigma is the scan's own
     model (``LidarScan.noise``: range and mirror-angle noise; not the navigation errors).
+    ``lidar`` and ``config`` None take the defaults, ``LidarConfig()`` and ``HdaConfig()``.
 
     Returns
     -------
     (LidarScan, HdaResult)
     """
+    config = HdaConfig() if config is None else config
+    lidar = LidarConfig() if lidar is None else lidar
     rng = as_rng(rng)
     gsd = config.gsd_m if config.gsd_m is not None else lidar.gsd_m
     check_span((lidar.swath_m, lidar.swath_m), gsd, config)
