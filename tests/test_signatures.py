@@ -16,11 +16,6 @@ import lunarhda
 
 MAX_SIGNATURE = 200
 
-#: public functions defined in a module that another change owns at present (issue 24 leaves
-#: ``psafe.py`` to the P(safe) work); they still inline ``PsafeConfig()``. The test fails
-#: once they are fixed, so that the entry is removed.
-PENDING = {"lander_safety", "lander_safety_monte_carlo"}
-
 #: stage functions whose inputs alone are long (``unresolved_rocks``: 12 required arrays);
 #: they inline no default, and their signature stays under this many characters
 MANY_INPUTS = {"unresolved_rocks": 450}
@@ -51,9 +46,6 @@ def test_signature_is_short(name, fn):
                if p.default is not inspect.Parameter.empty
                and not (isinstance(p.default, PLAIN)
                         or (isinstance(p.default, tuple) and all(isinstance(v, PLAIN) for v in p.default)))]
-    if name in PENDING:
-        assert len(text) >= MAX_SIGNATURE or inlined, f"{name} is fixed now: remove it from PENDING"
-        return
     assert not inlined, f"{name}{text}: defaults {inlined} inline an object; use None and document the default"
     assert len(text) < MANY_INPUTS.get(name, MAX_SIGNATURE), f"{name} signature is {len(text)} characters: {text}"
 

@@ -505,7 +505,7 @@ def _clearance(pre: _Prepared, F, o_map) -> np.ndarray:
                             pre.r2, tile_i, tile_f, tile_in, tile_start, pix, lan.clearance_m)
 
 
-def lander_safety(dem: Dem, sigma_m, lander="thesis", config: PsafeConfig = PsafeConfig(), *,
+def lander_safety(dem: Dem, sigma_m, lander="thesis", config=None, *,
                   per_orientation: bool = False, tile_nodes: int | None = None) -> LanderSafety:
     """P(safe) of a lander on every cell of a DEM (module docstring).
 
@@ -517,7 +517,8 @@ def lander_safety(dem: Dem, sigma_m, lander="thesis", config: PsafeConfig = Psaf
         Per-node height sigma (``Regridded.height_sigma_m``, ``DemAccumulator.sampling()``)
         or one value for the whole DEM; inf or NaN marks a node unknown.
     lander : Lander, preset name or .json/.yaml path
-    config : PsafeConfig
+    config : PsafeConfig or None
+        None: ``PsafeConfig()`` (every 15 deg, best orientation).
     per_orientation : bool
         Also return every orientation's P(safe), tilt, clearance and verdict.
     tile_nodes : int or None
@@ -529,6 +530,7 @@ def lander_safety(dem: Dem, sigma_m, lander="thesis", config: PsafeConfig = Psaf
     LanderSafety
     """
     lan = get_lander(lander)
+    config = PsafeConfig() if config is None else config
     if not isinstance(config, PsafeConfig):
         raise TypeError(f"config must be a PsafeConfig, got {type(config).__name__}")
     zk, sk = _prepare(dem, sigma_m)
@@ -568,7 +570,7 @@ class MonteCarloSafety:
     pad_noise: str
 
 
-def lander_safety_monte_carlo(dem: Dem, sigma_m, lander="thesis", config: PsafeConfig = PsafeConfig(), *,
+def lander_safety_monte_carlo(dem: Dem, sigma_m, lander="thesis", config=None, *,
                               n_samples: int = 2000, rng=None, pad_noise: str = "footpad") -> MonteCarloSafety:
     """Slow reference for the analytic P(safe): realisations through the deterministic rule.
 
@@ -579,6 +581,10 @@ def lander_safety_monte_carlo(dem: Dem, sigma_m, lander="thesis", config: PsafeC
 
     Parameters
     ----------
+    dem, sigma_m, lander
+        As in ``lander_safety``.
+    config : PsafeConfig or None
+        None: ``PsafeConfig()`` (every 15 deg, best orientation).
     pad_noise : {"footpad", "dem"}
         ``"footpad"``: pad contacts are the footpad maxima of the *measured* DEM plus
         ``sigma_at_max eps`` (the analytic model's random variables); ``"dem"``: pad
@@ -592,6 +598,9 @@ def lander_safety_monte_carlo(dem: Dem, sigma_m, lander="thesis", config: PsafeC
     MonteCarloSafety
     """
     lan = get_lander(lander)
+    config = PsafeConfig() if config is None else config
+    if not isinstance(config, PsafeConfig):
+        raise TypeError(f"config must be a PsafeConfig, got {type(config).__name__}")
     one_of("pad_noise", pad_noise, PAD_NOISE)
     n = positive_int("n_samples", n_samples, 1)
     rng = as_rng(rng)
