@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from lunarhda.io import write_geotiff
+from lunarhda.montecarlo import load_runs
 from lunarhda.terrain import Dem
 from lunarhda.viewer import (MAX_SIDE_PX, VIEW_NAME, ViewerInputError, build_page, colourise, downsample,
                              encode_png, load_result, palette, quantise, ramp, write_view)
@@ -193,7 +194,12 @@ def test_descent_and_montecarlo_show_their_targets(results):
     assert L[0] < td["x"] < L[2] and L[1] < td["y"] < L[3]
     m = load_result(str(results / "montecarlo"))
     assert [L["name"] for L in m["layers"]] == ["reference_dem_steep"]
-    assert 1 <= len(m["sites"]) <= 2 and all(s["layer"] == "reference_dem_steep" for s in m["sites"])
+    assert all(s["layer"] == "reference_dem_steep" for s in m["sites"])
+    # one site per record that designated (the thesis's rows and ours, issue 27), named apart
+    runs = [r for r in load_runs(str(results / "montecarlo")) if r["status"] == "ok"]
+    assert 1 <= len(m["sites"]) == len(runs) == len({s["label"] for s in m["sites"]})
+    assert any(s["label"] == "steep run 0 ls" for s in m["sites"]) == any(
+        r["algorithm"] == "thesis" and r["strategy"] == "ls" for r in runs)
 
 
 def test_no_figures_no_page_and_view_on_demand_keeps_the_result_replaceable(tmp_path, results):

@@ -75,6 +75,8 @@ def test_netcdf_round_trip_keeps_nodata_and_units(res, tmp_path, engine):
     import xarray as xr
 
     pytest.importorskip("scipy.io" if engine == "scipy" else "h5netcdf")
+    if engine == "h5netcdf":
+        pytest.importorskip("h5py")     # h5netcdf >= 1.9 leaves its HDF5 backend to the user
     ds = res.to_xarray()
     path = tmp_path / f"maps_{engine}.nc"
     ds.to_netcdf(path, engine=engine)

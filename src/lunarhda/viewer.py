@@ -399,7 +399,10 @@ def _montecarlo(d: str) -> dict:
     for r in rows:
         if r.get("status") != "ok" or _num(r.get("x_m")) is None:
             continue
-        sites.append(_site(f"{r['terrain']} run {r['run']} {r['strategy']}", r["x_m"], r["y_m"],
+        # the thesis's algorithm by its strategy's name, ours as the report names it (issue 27)
+        alg = r.get("algorithm") or "ours"
+        name = r["strategy"] if alg == "thesis" else f"ours:{r['strategy']}+margin:{r.get('margin') or 'none'}"
+        sites.append(_site(f"{r['terrain']} run {r['run']} {name}", r["x_m"], r["y_m"],
                            p_safe=r.get("p_safe"), slope_deg=r.get("true_slope_deg"),
                            roughness_m=r.get("mean_roughness_m"), cost=r.get("cost"),
                            safe="yes" if r.get("true_safe") else "no", layer=f"reference_dem_{r['terrain']}"))
