@@ -32,7 +32,7 @@ from .hazards import HazardMaps
 from .planes import SmoothPlanes
 from .terrain import Dem
 
-__all__ = ["Designation", "eligible_cells", "eligible_mask", "designate", "PSAFE_MARGIN"]
+__all__ = ["Designation", "eligible_cells", "eligible_mask", "designate", "PSAFE_MARGIN", "p_text"]
 
 #: default ``psafe_margin``: sites within this of the largest P(safe) are ranked by cost.
 #: P is evaluated to about 1e-4, but it is calibrated against the truth only to a few
@@ -44,6 +44,27 @@ __all__ = ["Designation", "eligible_cells", "eligible_mask", "designate", "PSAFE
 #: then >= 99 % truly safe (README, "Calibration").
 PSAFE_MARGIN = 0.02
 
+
+
+def p_text(p: float, threshold: float | None = None) -> str:
+    """A probability as text, with as many digits as it takes to stay on its side of
+    ``threshold``: 0.9497 against 0.95 reads "0.9497", not "0.95" (a refusal that quotes the
+    threshold itself as the best value reads as a contradiction). Two decimals otherwise.
+
+    Examples
+    --------
+    >>> p_text(0.94973, 0.95), p_text(0.9712), p_text(0.951, 0.95)
+    ('0.9497', '0.97', '0.95')
+    """
+    p = float(p)
+    if threshold is None or not np.isfinite(p):
+        return f"{p:.2f}"
+    thr = float(threshold)
+    for d in range(2, 8):
+        t = f"{p:.{d}f}"
+        if (float(t) < thr) == (p < thr):
+            return t
+    return f"{p:.8g}"
 
 @dataclass(frozen=True)
 class Designation:
@@ -185,7 +206,8 @@ def designate(dem: Dem, planes: SmoothPlanes, maps: HazardMaps, *,
     n_ok = int(ok.sum())
     if n_ok == 0:
         if best is not None:
-            why = f"no site reaches P(safe) {float(min_psafe):g}: the best has {float(p_safe[best]):.3g}"
+            why = (f"no site reaches P(safe) {float(min_psafe):g}: the best has "
+                   f"{p_text(p_safe[best], min_psafe)}")
         else:
             why = "every cell is a hazard, unknown, or too close to the map edge"
         return Designation("no_safe_site", strat.name, None, None, None, None, None,

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from .designation import p_text
 from .footrule import FootprintRuleSafety, footprint_rule_probability
 from .hazards import hazard_classes
 from .psafe import LanderSafety
@@ -85,7 +86,7 @@ class SiteSafety:
         """Why the site ``(row, col)`` is below ``threshold``, in one line."""
         at = self.at(row, col)
         p = at["p_safe"] or 0.0
-        head = f"no site reaches P(safe) {threshold:g}; the best has P(safe) {p:.2f}"
+        head = f"no site reaches P(safe) {threshold:g}; the best has P(safe) {p_text(p, threshold)}"
         pu, pl, pf = at["p_unresolved"] or 0.0, at["p_lander"] or 0.0, at["p_footprint"] or 0.0
         worst = min((pu, "u"), (pl, "l"), (pf, "f"))[1]
         if worst == "u":
@@ -93,12 +94,12 @@ class SiteSafety:
             if n and at["p_undetected"] is not None and at["p_undetected"] > pu + 1e-9 and \
                     (at["p_undetected"] or 0) >= threshold:
                 return (f"{head}: {n} rock-like bump(s) under the lander whose height this sampling does not "
-                        f"resolve ({self.unresolved.explain(pu)})")
-            return f"{head}: {self.unresolved.explain(pu)}"
+                        f"resolve ({self.unresolved.explain(pu, threshold)})")
+            return f"{head}: {self.unresolved.explain(pu, threshold)}"
         if worst == "l":
-            return (f"{head}: the lander's pads and belly ({self.lander.lander.name}) give P {pl:.2f} on the "
-                    f"measured DEM (tilt or clearance near the tolerance)")
-        return (f"{head}: the declared footprint rule gives P {pf:.2f} on the measured DEM "
+            return (f"{head}: the lander's pads and belly ({self.lander.lander.name}) give P "
+                    f"{p_text(pl, threshold)} on the measured DEM (tilt or clearance near the tolerance)")
+        return (f"{head}: the declared footprint rule gives P {p_text(pf, threshold)} on the measured DEM "
                 f"(slope or deviation near the tolerance)")
 
     def to_record(self) -> dict:

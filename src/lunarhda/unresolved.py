@@ -463,15 +463,18 @@ class UnresolvedRocks:
                 "hazard_height_m": f(self.hazard_height_m), "detect_height_m": f(self.detect_height_m),
                 "threshold_m": f(self.threshold_m)}
 
-    def explain(self, p_site: float) -> str:
-        """One line: why the unresolved rocks leave ``p_site`` at a site."""
+    def explain(self, p_site: float, threshold: float | None = None) -> str:
+        """One line: why the unresolved rocks leave ``p_site`` at a site (quoted with the digits
+        that keep it on its side of ``threshold``: ``designation.p_text``)."""
+        from .designation import p_text
+
         lim = ("no rock up to 6 m" if not math.isfinite(self.detect_height_m)
                else f"{self.detect_height_m:.2f} m")
         src = (f"declared rock abundance k = {self.k_mean:g}" if self.model.declared else
                f"rock abundance k = {self.k_mean:.3g} (90 % {self.k_low:.2g}-{self.k_high:.2g}) estimated from "
                f"{self.n_detections} detections ({self.n_false} false alarms)")
         return (f"rocks from {self.hazard_height_m:.2f} m tall break the lander, and this sampling detects rocks "
-                f"reliably (90 %) only from {lim}; with {src}, P(no such rock under the lander) is {p_site:.2f}")
+                f"reliably (90 %) only from {lim}; with {src}, P(no such rock under the lander) is {p_text(p_site, threshold)}")
 
 
 def _components(rocks: np.ndarray, residual: np.ndarray):
