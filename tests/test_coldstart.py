@@ -79,8 +79,28 @@ def test_second_warmup_compiles_nothing(warmed):
     assert sum(v["misses"] for v in k.values()) == 0, {n: v for n, v in k.items() if v["misses"]}
     assert all(v["hits"] > 0 for v in k.values())
     assert "0 kernels compiled" in out and "the cache was warm" in out
-    assert out.count("nothing to compile") == 6, out
+    # six steps, and the second process where there is one (``--jobs``, two on two cores)
+    assert out.count("nothing to compile") == 6 + out.count("in parallel"), out
+    # a kernel is compiled in one process only: the second one's (listed under "in
+    # parallel") are not compiled again by the first (meaningful when the cache was cold)
+    side, main_ = set(), set()
+    where = main_
+    for ln in out1.splitlines():
+        if ln.startswith("  ") and not ln.startswith("    "):
+            where = side if ln.strip().startswith("in parallel") else main_
+        elif ln.startswith("    ") and " s  core." in ln:
+            where.add(ln.split(" s  ", 1)[1].strip())
+    assert not side & main_, side & main_
     print(f"warm warmup: {dt:.1f} s")
+
+
+def test_warmup_jobs_decide_the_second_process():
+    code, out, err = _run(["warmup", "scan", "--jobs", "1"])
+    assert code == 0, err
+    assert "in parallel" not in out
+    code, out, err = _run(["warmup", "scan", "--jobs", "2"])
+    assert code == 0, err
+    assert out.count("in parallel") == 1 and "failed" not in out, out
 
 
 @needs_jit

@@ -1128,6 +1128,35 @@ def _warm_map(cfg, hook, work_dir: str):
     map_region(dtm, os.path.join(work_dir, "out"), cfg, workers=0, progress=False, site_probability=hook)
 
 
+#: ``lunarhda warmup``'s second process: kernels that the first process's runs need late or not
+#: at all (the exact plane fit is needed after the regrid's kernels; the fast fit and its
+#: consensus by ``map``; the ray tracer by ``demo`` and ``scan``), compiled beside them so that
+#: a cold warm-up takes about the longer of the two instead of their sum
+_SIDE = ("import json, sys\nfrom lunarhda.cli import _warm_side\n"
+         "print('SIDE' + json.dumps(_warm_side(sys.argv[1:])), flush=True)\n")
+
+
+def _warm_side(commands) -> list:
+    """The second warm-up process's runs (``_SIDE``); returns ``[(kernel, seconds), ...]`` compiled."""
+    import numpy as np
+
+    from .core._jit import compile_watch
+    from .lidar import LidarConfig, scan
+    from .planes import PlaneFitConfig, fit_planes
+    from .terrain import Dem
+
+    watch = compile_watch()
+    rng = np.random.default_rng(0)
+    dem = Dem(rng.normal(0.0, 0.02, (40, 40)), 0.5, (1000.0, 2000.0), "EPSG:32615")
+    if {"designate", "demo"} & set(commands):
+        fit_planes(dem, PlaneFitConfig(method="exact"), 0)
+    if "map" in commands:
+        fit_planes(dem, PlaneFitConfig(method="fast"), 0)
+    if {"demo", "scan"} & set(commands):
+        scan(dem, LidarConfig(altitude_m=60.0, samples=16), 0)
+    return [list(x) for x in watch.log]
+
+
 def cmd_warmup(a) -> int:
     """Run each command on a small input so that numba compiles (or loads) its kernels.
 
@@ -1151,6 +1180,15 @@ def cmd_warmup(a) -> int:
     reporter = _Reporter(enabled=True, compiling_only=True)
     t_all, n_all = time.perf_counter(), len(watch.log)
     global _WARMING_UP
+    side = None
+    if a.jobs > 1 and {"designate", "demo", "map", "scan"} & set(commands):
+        import subprocess
+
+        # the same package as this process (a checkout on PYTHONPATH or the installed one)
+        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")])))
+        side = subprocess.Popen([sys.executable, "-c", _SIDE, *commands], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env)
     with tempfile.TemporaryDirectory(prefix="lunarhda-warmup-") as tmp:
         steps = _warmup_steps(tmp, commands)
         _WARMING_UP = True
@@ -1168,12 +1206,43 @@ def cmd_warmup(a) -> int:
                 else:
                     lines = [f"  {label:<20} nothing to compile (loaded from the cache; {dt:.1f} s)"]
                 _stdout("\n".join(lines))
+                if side is not None and side.poll() is not None:
+                    n_all -= _side_report(side)
+                    side = None
+            if side is not None:
+                reporter("warmup: waiting for the second process")
+                side.wait()
+                n_all -= _side_report(side)
+                side = None
         finally:
             _WARMING_UP = False
+            if side is not None:            # interrupted: the second process goes too
+                side.kill()
+                side.wait()
     n = len(watch.log) - n_all
     _emit(f"lunarhda warmup: {n} kernel{'s' * (n != 1)} compiled, {time.perf_counter() - t_all:.1f} s"
           + ("; later runs load them from the cache" if n else "; the cache was warm"))
     return EXIT_OK
+
+
+def _side_report(side) -> int:
+    """Print what the second warm-up process compiled; returns how many kernels."""
+    out, err = side.communicate()
+    line = next((ln for ln in out.splitlines() if ln.startswith("SIDE")), None)
+    if side.returncode != 0 or line is None:
+        # said, not fatal: the first process compiles whatever the second did not
+        _stdout(f"  second process      failed (exit {side.returncode}): "
+                f"{(err.strip().splitlines() or ['no message'])[-1]}; its kernels compile in this one")
+        return 0
+    new = json.loads(line[4:])
+    if new:
+        total = sum(t for _, t in new)
+        lines = [f"  in parallel          compiled {len(new)} kernel{'s' * (len(new) != 1)} in {total:.1f} s"]
+        lines += [f"    {t:6.1f} s  {name}" for name, t in sorted(new, key=lambda x: -x[1])]
+    else:
+        lines = ["  in parallel          nothing to compile (loaded from the cache)"]
+    _stdout("\n".join(lines))
+    return len(new)
 
 
 # ---------------------------------------------------------------- lunarhda map (issue 12)
@@ -1781,6 +1850,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "(make demo runs it); a second run only checks", epilog=EPILOG)
     w.add_argument("commands", nargs="*", metavar="COMMAND",
                    help=f"the commands to warm up: {', '.join(WARMUP_COMMANDS)} (default: all)")
+    w.add_argument("--jobs", type=_num(int, 1, lo_open=False), default=min(2, os.cpu_count() or 1),
+                   help="processes that compile at once (default: 2 where there are 2 cores)")
     _add_common(w)
     w.set_defaults(func=cmd_warmup)
     return p
