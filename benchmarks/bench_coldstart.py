@@ -8,7 +8,8 @@ this one. Per repeat, interleaved:
 
 * ``designate cold``: ``designate`` of a 10 000-point cloud, ``--no-figures``, on an empty cache;
 * ``demo cold``: ``demo --no-figures`` on an empty cache;
-* ``warmup cold``: ``lunarhda warmup`` on an empty cache (what ``make demo`` runs first);
+* ``warmup cold``: ``lunarhda warmup`` on an empty cache (what ``make demo`` runs first), and
+  ``warmup cold, one process`` (``--jobs 1``, the baseline of the second process);
 * ``warmup again``: a second ``warmup`` on that cache (it compiles nothing);
 * ``designate after warmup``, ``demo after warmup``: on that cache.
 
@@ -89,6 +90,7 @@ def main(argv=None) -> int:
             for tag, src in trees:
                 rec(f"{tag}designate cold", src, fresh(), "designate", cloud, "--no-figures")
                 rec(f"{tag}demo cold", src, fresh(), "demo", "--no-figures")
+            rec("warmup cold, one process", SRC, fresh(), "warmup", "--jobs", "1")
             cache = fresh()
             rec("warmup cold", SRC, cache, "warmup")
             rec("warmup again", SRC, cache, "warmup")
@@ -103,6 +105,8 @@ def main(argv=None) -> int:
             if a.baseline_src:
                 print(f"  {cmd}: baseline cold / cold = {med[f'baseline {cmd} cold'] / med[f'{cmd} cold']:.2f}x")
         print(f"  warmup: cold / again = {med['warmup cold'] / med['warmup again']:.1f}x")
+        print(f"  warmup cold: one process / two (--jobs 2) = "
+              f"{med['warmup cold, one process'] / med['warmup cold']:.2f}x")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0
