@@ -501,9 +501,15 @@ def _window_sum(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     """Sums of ``a`` over ``kernel`` centred on each cell (zero outside); FFT for large kernels."""
     if kernel.size <= 81:
         return ndimage.convolve(a, kernel, mode="constant", cval=0.0)
-    from scipy import signal
+    # scipy.signal.fftconvolve(a, kernel, mode="same"), written on scipy.fft: importing
+    # scipy.signal (and the scipy.stats it pulls in) costs 0.5 s of every command's start
+    from scipy import fft
 
-    return signal.fftconvolve(a, kernel, mode="same")
+    full = [n + m - 1 for n, m in zip(a.shape, kernel.shape)]
+    shape = [fft.next_fast_len(n, real=True) for n in full]
+    out = fft.irfft2(fft.rfft2(a, shape) * fft.rfft2(kernel, shape), shape)
+    i0, j0 = ((m - 1) // 2 for m in kernel.shape)
+    return out[i0:i0 + a.shape[0], j0:j0 + a.shape[1]]
 
 
 def _lse(x: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -823,8 +829,9 @@ def _plausible_cut(model: RockModel) -> float:
     """``RockModel.bound="plausible"``: the log-likelihood cut (0: the quantile rule)."""
     if model.bound != "plausible" or model.credibility is None:
         return 0.0
-    from scipy import stats
-    return 0.5 * float(stats.chi2.ppf(float(model.credibility), 1))
+    # chi2(1).ppf(q) = ndtri((1 + q) / 2)^2 (a chi-square of one degree is a squared normal):
+    # scipy.special, not scipy.stats (0.3 s of every command's start)
+    return 0.5 * float(special.ndtri(0.5 * (1.0 + float(model.credibility)))) ** 2
 
 
 def _k_posterior(n: int, lam: np.ndarray, disp: float, prior: np.ndarray | None = None) -> np.ndarray:
