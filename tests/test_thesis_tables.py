@@ -136,7 +136,8 @@ def test_an_excluded_cell_gets_its_sentence_and_an_included_one_does_not(monkeyp
     assert len(text) == 3                     # 3.3 LS, 3.2 roughness, 3.2 slope
     ls = [t for t in text if "Table 3.3" in t]
     assert ls == ["Table 3.3 (safe-landing probability), LS on lunar-smooth: ours 26 % [16–40] over 50 runs, "
-                  "the thesis 42 %, above our 95 % Wilson interval. CAUSE-LS."]
+                  "the thesis 42 %, above our 95 % Wilson interval. Cause, found by experiment with 50 runs "
+                  "per terrain, seed 0 (docs/montecarlo/experiments.py): CAUSE-LS."]
     assert not any("CAUSE-DTNR" in t or "LS+DTNR" in t for t in text)
     # when LS+DTNR drops to 41 of 50 ([69.2, 90.2] %) it is excluded and gets its cause
     summary["lunar-smooth"]["ls+dtnr"] = _entry(41, 50, [14.0, 16.0])
@@ -149,6 +150,20 @@ def test_an_excluded_cell_gets_its_sentence_and_an_included_one_does_not(monkeyp
     # a cause found for the thesis's algorithm is not printed under a row of ours
     summary["lunar-smooth"]["ls"]["algorithm"] = "ours"
     assert not any("CAUSE-LS" in t for t in difference_sentences(summary))
+
+
+def test_too_few_runs_compare_nothing():
+    """2 runs: a Wilson interval of 0 of 2 is [0, 66] % and a bootstrap of two values is them:
+    no cell is excluded, and the report says why instead (``MIN_RUNS_COMPARE``)."""
+    summary = {"lunar-smooth": {"ls": _entry(0, 2, [30.0, 30.0])}}
+    cells = thesis_cells(summary)
+    assert cells and not any(c["excluded"] or c["compared"] for c in cells)
+    assert difference_sentences(summary) == []
+    assert report.too_few_runs(summary).startswith("Not compared with the thesis: lunar-smooth (2 runs)")
+    assert report.too_few_runs({"lunar-smooth": {"ls": _entry(13, 50, [30.0, 34.0])}}) is None
+    # at the threshold the cell is compared again
+    n = report.MIN_RUNS_COMPARE
+    assert all(c["compared"] for c in thesis_cells({"lunar-smooth": {"ls": _entry(0, n, [30.0, 34.0])}}))
 
 
 # --------------------------------------------------------------------------- end to end

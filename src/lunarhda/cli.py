@@ -1001,7 +1001,7 @@ def cmd_montecarlo(a) -> int:
         lines.append("strategies by their names: the thesis's algorithm (margin none, no P(safe)); "
                      f"ours:...: ours (margin {', '.join(margins)}, P(safe) and its guard); "
                      "explicit --margins, --noise or --min-psafe run only those")
-    from .report import EXCLUDED_MARK, thesis_cells
+    from .report import EXCLUDED_MARK, thesis_cells, too_few_runs
 
     th = {(c["table"], c["terrain"], c["column"]): c for c in thesis_cells(summary)}
 
@@ -1019,6 +1019,9 @@ def cmd_montecarlo(a) -> int:
                          f"{100 * v['n_no_safe_site'] / v['n']:>10.0f}")
     if th:
         lines.append(f"thesis: Tables 3.3-3.4's value; {EXCLUDED_MARK}: outside our 95 % interval (explained in the report)")
+        few = too_few_runs(summary)
+        if few is not None:
+            lines.append(few)
     from .viewer import view_hook
 
     for w in view_hook(a.out):          # beside the report's figures

@@ -20,7 +20,8 @@ import numpy as np
 from .hazards import STRATEGIES, THESIS_STRATEGIES
 from .scenarios import THESIS_TABLE_3_2, THESIS_TABLE_3_3, THESIS_TABLE_3_4
 
-__all__ = ["write_report", "findings", "thesis_cells", "difference_sentences", "CAUSES", "EXCLUDED_MARK",
+__all__ = ["write_report", "findings", "thesis_cells", "difference_sentences", "too_few_runs", "CAUSES",
+           "EXCLUDED_MARK", "MIN_RUNS_COMPARE",
            "THESIS_HALF_UNIT"]
 
 # the thesis's tables list the strategies in this order
@@ -53,6 +54,14 @@ EXCLUDED_MARK = "✗"
 #: 3.3, 3.4): a thesis value stands for this much either side of it, and is excluded
 #: only when that whole range lies outside our interval
 THESIS_HALF_UNIT = {("3.2", "roughness"): 0.005, ("3.2", "slope"): 0.05, ("3.3", None): 0.5, ("3.4", None): 0.05}
+
+#: fewest runs a cell needs to be compared with the thesis: below it a Wilson interval spans
+#: most of [0, 100] % and a percentile bootstrap of a handful of values collapses onto them
+#: (2 runs gave "0.9 [0.9-0.9]"), so an exclusion would say nothing
+MIN_RUNS_COMPARE = 10
+
+#: the campaign the causes were found with (``docs/montecarlo/experiments.py``)
+CAUSES_CAMPAIGN = "found by experiment with 50 runs per terrain, seed 0 (docs/montecarlo/experiments.py)"
 
 #: causes established by experiment (issue 27; the experiments and their figures are in
 #: the README's Monte Carlo section), keyed ``(table, terrain, column)``; terrain ``None``
@@ -125,13 +134,14 @@ def thesis_cells(summary) -> list[dict]:
         or the strategy), ``ours``, ``lo``, ``hi`` (the 95 % interval, in the thesis's
         unit: m, deg, %), ``thesis``, ``n`` (runs), ``algorithm`` and ``excluded``
         (the thesis's value, widened by ``THESIS_HALF_UNIT``, lies wholly outside
-        ``[lo, hi]``).
+        ``[lo, hi]``), ``compared`` (at least ``MIN_RUNS_COMPARE`` runs: a cell of fewer
+        is never excluded).
 
     Examples
     --------
     >>> v = {"n": 50, "safe_probability": 0.3, "safe_probability_ci95": [0.19, 0.44], "rmse_m": 9.0,
     ...      "rmse_m_ci95": [8.0, 10.0], "algorithm": "thesis"}
-    >>> [(c["table"], c["excluded"]) for c in thesis_cells({"lunar-smooth": {"ls": v}})]
+    >>> [(c["table"], c["excluded"]) for c in thesis_cells({"lunar-smooth": {"ls": v}}) if c["table"] != "3.2"]
     [('3.3', False), ('3.4', True)]
     """
     out = []
@@ -140,9 +150,10 @@ def thesis_cells(summary) -> list[dict]:
         half = THESIS_HALF_UNIT.get((table, col), THESIS_HALF_UNIT.get((table, None), 0.0))
         lo, hi = (math.nan, math.nan) if ci is None else ci
         known = all(v is not None and math.isfinite(v) for v in (ours, lo, hi))
+        compared = bool(known and n >= MIN_RUNS_COMPARE)
         out.append({"table": table, "terrain": t, "column": col, "ours": ours, "lo": lo, "hi": hi,
-                    "thesis": th, "n": n, "algorithm": algorithm,
-                    "excluded": bool(known and (th + half < lo or th - half > hi))})
+                    "thesis": th, "n": n, "algorithm": algorithm, "compared": compared,
+                    "excluded": bool(compared and (th + half < lo or th - half > hi))})
 
     for t, by in summary.items():
         th2 = THESIS_TABLE_3_2.get(t)
@@ -186,13 +197,24 @@ def difference_sentences(summary) -> list[str]:
         out_n = round(v.get("n", 0) * (1 - v.get("safe_probability", 1.0)))
         if c["table"] == "3.3" and side == "above" and out_n and "n_outside_true_safe" in v:
             k = v["n_outside_true_safe"]
-            text += (f" Of its {out_n} runs without a target in the zone, {k} landed on ground that is safe on the "
+            text += (f" Of its {out_n} run{'s' * (out_n != 1)} without a target in the zone, {k} landed on ground "
+                     "that is safe on the "
                      "reference DEM (footprint rule)" + (": a miss of the zone is not always a hazard." if k else "."))
         cause = None
         if c["table"] == "3.2" or c["algorithm"] == "thesis":
             cause = CAUSES.get((c["table"], c["terrain"], c["column"]), CAUSES.get((c["table"], None, c["column"])))
-        out.append(text + (" " + cause if cause else ""))
+        out.append(text + (f" Cause, {CAUSES_CAMPAIGN}: {cause}" if cause else ""))
     return out
+
+
+def too_few_runs(summary) -> str | None:
+    """The sentence for cells left uncompared (fewer than ``MIN_RUNS_COMPARE`` runs), or None."""
+    few = sorted({(c["terrain"], c["n"]) for c in thesis_cells(summary) if not c["compared"]})
+    if not few:
+        return None
+    where = ", ".join(f"{t} ({n} run{'s' * (n != 1)})" for t, n in few)
+    return (f"Not compared with the thesis: {where}; a cell needs at least {MIN_RUNS_COMPARE} runs (fewer give "
+            "intervals that say nothing: run the campaign with --runs 50, the thesis's count).")
 
 
 def _tables(summary):
@@ -366,7 +388,9 @@ def write_report(out_dir, summary, rows, scenarios, config, calibration=None) ->
     finds = findings(summary)
     figs = campaign_figures(out_dir, rows, scenarios)
     n_runs = config.runs
-    intro = (f"{len(summary)} terrain(s) x {n_runs} runs x {len(config.strategies)} strategies; "
+    n_rows = len(config.row_keys())
+    intro = (f"{len(summary)} terrain(s) x {n_runs} run{'s' * (n_runs != 1)} x {n_rows} designation"
+             f"{'s' * (n_rows != 1)} per run; "
              f"master seed {config.seed}; lidar {config.lidar.samples} x {config.lidar.samples} rays "
              f"at {config.lidar.altitude_m:g} m, range noise {config.lidar.range_sigma_m:g} m; "
              f"footprint {config.hda.footprint.size_m:g} m, tolerances {config.hda.thresholds.slope_deg:g} deg "
@@ -378,8 +402,11 @@ def write_report(out_dir, summary, rows, scenarios, config, calibration=None) ->
              f"P(safe) noise {config.hda.noise}." + _algorithms(config))
     terr_lines = [f"- **{t}**: {sc.description}" for t, sc in scenarios.items()]
     diffs = difference_sentences(summary)
-    if not diffs:
+    few = too_few_runs(summary)
+    if not diffs and few is None:
         diffs = ["Every value of the thesis's Tables 3.2-3.4 lies within our 95 % interval."]
+    if few is not None:
+        diffs = [few] + diffs
     md = ["# lunarhda Monte Carlo report", "", intro, "", "Terrains:", *terr_lines, "",
           "## Findings", "", *[f"- {f}" for f in finds], "",
           f"## Differences from the thesis ({EXCLUDED_MARK} in the tables)", "", *[f"- {d}" for d in diffs], ""]
