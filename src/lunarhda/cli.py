@@ -548,7 +548,7 @@ def _summary(res, extra: str = "") -> str:
     if d.ok:
         rec_t = res.to_record()["target"]
         unit = "" if res.dem.crs_unit_m == 1.0 else " (input CRS units)"
-        lines += [f"target     x = {rec_t['x']:.3f}  y = {rec_t['y']:.3f}  z = {rec_t['z']:.3f}{unit}  "
+        lines += [f"target     x = {_len3(rec_t['x'])}  y = {_len3(rec_t['y'])}  z = {_len3(rec_t['z'])}{unit}  "
                   f"(cell {d.row}, {d.col})",
                   f"cost       {d.cost:.4f}   slope {d.slope_deg:.2f} deg   roughness {d.roughness_m:.3f} m"]
         ts = res.target_safety()
@@ -556,7 +556,7 @@ def _summary(res, extra: str = "") -> str:
             # a site the lander does not fit on (pads off the map) has P = 0 and no orientation
             lines.append(f"P(safe)    {ts['p_safe']:.4f}   lander {res.config.lander_model.name}: orientation "
                          f"{_fmt(ts['orientation_deg'], '.0f')} deg, tilt {_fmt(ts['tilt_deg'], '.2f')} deg, "
-                         f"belly clearance {_f3(ts['clearance_m'])} m, height sigma {_f3(ts['height_sigma_m'])} m")
+                         f"belly clearance {_len3(ts['clearance_m'])} m, height sigma {_len3(ts['height_sigma_m'])} m")
             f = ts.get("p_safe_factors")
             if f:
                 lines.append(f"factors    geometry {_fmt(f['p_geometry'], '.4f')} (lander {_fmt(f['p_lander'], '.4f')}, "
@@ -575,7 +575,8 @@ def _summary(res, extra: str = "") -> str:
         else:   # no ground off the slants and unknown cells to count rocks on
             abundance = "abundance not estimated (no ground to count rocks on)"
         lines.append(f"rocks      below the grid: {abundance}"
-                     + f"; rocks from {_fmt(u.hazard_height_m, '.2f')} m tall break the lander, detected reliably from "
+                     + f"; rocks from {_fmt(u.hazard_height_m, '.2f')} m tall break the lander, planted rocks "
+                     + "detected reliably (90 %, median site) from "
                      + ("-" if not math.isfinite(u.detect_height_m) else f"{u.detect_height_m:.2f} m"))
     w = d.weights
     lines.append(f"weights    terrain {w['terrain']:.3f}  dtnr {w['dtnr']:.3f}  dtns {w['dtns']:.3f}")
@@ -608,6 +609,16 @@ def _fmt(v, spec: str) -> str:
 
 def _f3(v) -> str:
     return _fmt(v, ".3f")
+
+
+def _len3(v) -> str:
+    """A length in m to 3 decimals, or 2 significant digits below a millimetre (a Kinect's
+    0.0004 m height sigma is not "0.000"); never "-0.000"."""
+    if v is None or not math.isfinite(float(v)):
+        return _fmt(v, ".3f")
+    v = float(v)
+    t = f"{v:.2g}" if 0.0 < abs(v) < 5e-4 else f"{v:.3f}"
+    return t[1:] if t.startswith("-") and float(t) == 0.0 else t
 
 
 def _status_code(res) -> int:
