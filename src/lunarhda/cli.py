@@ -152,6 +152,10 @@ def _min_psafe(text):
     t = str(text).strip().lower()
     if t in ("auto", "none"):
         return t
+    try:
+        float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected auto, none or a probability in [0, 1], got {text!r}") from None
     v = _num(float, 0, lo_open=False, hi=1, hi_open=False)(text)
     return float(v)
 

@@ -575,8 +575,10 @@ def _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _sto
     with contextlib.ExitStack() as stack:
         client = None
         if todo and not (workers == 0 and scheduler is None):
-            from .cluster import dask_client
+            from .cluster import dask_client, probe_scheduler
 
+            if scheduler is not None:
+                probe_scheduler(scheduler)      # a wrong address is one line, not "connecting" and then it
             if progress:
                 n = workers if workers is not None else (os.cpu_count() or 1)
                 sys.stderr.write(f"montecarlo: {'connecting to ' + scheduler if scheduler else f'starting {n} Dask workers'}"
