@@ -1576,16 +1576,14 @@ def cmd_descent(a) -> int:
 # ---------------------------------------------------------------- lunarhda view (issue 24)
 
 def cmd_view(a) -> int:
-    from .viewer import write_view
+    from .viewer import ViewerOutError, check_out, write_view
 
-    out = a.out
-    if out is not None:
-        if not out.strip() or os.path.isdir(out) or out.endswith(os.sep):
-            raise UsageError(f"--out must name a file (the HTML page), got {out!r}")
-        parent = os.path.dirname(os.path.abspath(out))
-        if not os.path.isdir(parent):
-            raise UsageError(f"--out {out}: the directory {parent} does not exist; create it or choose another --out")
-    path = write_view(a.result_dir, out)
+    if a.out is not None:
+        try:        # a bad --out is a bad option (exit 2): never a file of the result, never a non-page
+            check_out(a.result_dir, a.out)
+        except ViewerOutError as exc:
+            raise UsageError(str(exc)) from None
+    path = write_view(a.result_dir, a.out)
     _emit(f"wrote {os.path.abspath(path)}")
     return EXIT_OK
 
@@ -1841,8 +1839,10 @@ def build_parser() -> argparse.ArgumentParser:
                                     "its sites with P(safe), slope, roughness and distance to hazard",
                        epilog=EPILOG)
     v.add_argument("result_dir", metavar="RESULT_DIR",
-                   help="the --out directory of a designate, demo, map, descent or montecarlo run")
-    v.add_argument("--out", default=None, metavar="FILE", help="the page (default RESULT_DIR/view.html)")
+                   help="the --out directory of a designate, demo, map, stream, descent or montecarlo run")
+    v.add_argument("--out", default=None, metavar="FILE",
+                   help="the page, a .html file outside RESULT_DIR (default RESULT_DIR/view.html); "
+                        "only an earlier page is replaced")
     _add_common(v)
     v.set_defaults(func=cmd_view)
     _add_stream_parser(sub, dflt)

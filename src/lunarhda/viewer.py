@@ -37,10 +37,28 @@ from importlib import resources
 
 import numpy as np
 
-__all__ = ["VIEW_NAME", "MAX_SIDE_PX", "write_view", "view_hook", "build_page", "load_result", "ViewerInputError"]
+__all__ = ["VIEW_NAME", "MAX_SIDE_PX", "write_view", "view_hook", "build_page", "load_result", "check_out",
+           "ViewerInputError", "ViewerOutError"]
 
 #: the page's default file name, in the result directory
 VIEW_NAME = "view.html"
+#: the commands whose --out the page shows
+KINDS = "designate, demo, map, stream, descent or montecarlo"
+#: what the page calls a site's properties (the rest by their names)
+LABELS = {"p_safe": "P(safe)", "slope_deg": "slope [deg]", "roughness_m": "roughness [m]",
+          "distance_rock_m": "distance to rock [m]", "distance_slant_m": "distance to slant [m]",
+          "cost": "cost", "height_m": "height [m]", "position_error_m": "position error [m]",
+          "safe": "safe (disc and lander rules)", "disc_safe": "disc rule safe", "lander_safe": "lander rule safe",
+          "disc_slope_deg": "disc rule: slope [deg]", "disc_max_deviation_m": "disc rule: max deviation [m]",
+          "lander_tilt_deg": "lander rule: tilt [deg]", "lander_clearance_m": "lander rule: clearance [m]",
+          "true_slope_deg": "true slope at touchdown [deg]",
+          "true_max_deviation_m": "true max deviation from the plane at touchdown [m]",
+          "true_safe": "safe by the truth at touchdown", "algorithm": "algorithm"}
+#: the site table's columns (key, header) unless a kind names its own
+COLUMNS = (("p_safe", "P(safe)"), ("slope_deg", "slope"), ("roughness_m", "rough m"),
+           ("distance_rock_m", "rock m"), ("distance_slant_m", "slant m"))
+#: the page's ``<meta name="generator">``: what a later ``write_view`` may replace
+GENERATOR = "lunarhda view"
 #: longest side of a layer's PNG, pixels
 MAX_SIDE_PX = 1024
 
@@ -58,6 +76,10 @@ RAMPS = {
 
 class ViewerInputError(ValueError):
     """Not a lunarhda result directory, or one that lacks the files its command writes."""
+
+
+class ViewerOutError(ValueError):
+    """An ``out`` the page cannot be written to (a bad option: exit code 2 at the command line)."""
 
 
 # --------------------------------------------------------------------------- rendering
@@ -235,9 +257,10 @@ def _num(v):
     return f if math.isfinite(f) else None
 
 
-def _hazard_distance_m(d: str, rec: dict, x: float, y: float) -> dict:
-    """Distance from (x, y) to the nearest cell whose slope or roughness exceeds the result's
-    tolerances, on the written full-resolution maps (None where there is none)."""
+def _hazard_distance_m(d: str, rec: dict, x: float, y: float, unit_m: float = 1.0) -> dict:
+    """Distance in metres from (x, y) (in the rasters' CRS units, ``unit_m`` metres each) to
+    the nearest cell whose slope or roughness exceeds the result's tolerances, on the
+    written full-resolution maps (None where there is none)."""
     import rasterio
 
     p = rec.get("parameters", {})
@@ -254,8 +277,21 @@ def _hazard_distance_m(d: str, rec: dict, x: float, y: float) -> dict:
                 out[key] = None
                 continue
             xs, ys = rasterio.transform.xy(src.transform, rows, cols)
-        out[key] = float(np.min(np.hypot(np.asarray(xs) - x, np.asarray(ys) - y)))
+        out[key] = unit_m * float(np.min(np.hypot(np.asarray(xs) - x, np.asarray(ys) - y)))
     return out
+
+
+def _unit_m(rec_crs, raster_crs: str) -> tuple[float, str]:
+    """(metres per CRS unit, the unit's name) of a result: its ``crs`` record, else the
+    rasters' CRS; (1, "m") for a local frame (no CRS: metres)."""
+    if isinstance(rec_crs, dict) and _num(rec_crs.get("unit_m")) is not None:
+        return float(rec_crs["unit_m"]), str(rec_crs.get("unit") or "")
+    if raster_crs:
+        from .io.crs import crs_info
+
+        info = crs_info(raster_crs)
+        return info.unit_m, info.unit_name
+    return 1.0, "metre"
 
 
 def _prop(v):
@@ -277,10 +313,18 @@ def _designate(d: str, rec: dict, names) -> dict:
     layers = _raster_layers(d, names)
     if not layers:
         raise ViewerInputError(f"{d}: result.json names no GeoTIFF maps; rerun the command that wrote it")
+    first = next(n for n in names if n.endswith(".tif"))
+    unit_m, unit = _unit_m(rec.get("crs"), read_raster(os.path.join(d, first), 1)[4])
     sites = []
-    t = rec.get("target_m") or rec.get("target")
+    # ``target`` is in the rasters' CRS and units; ``target_m`` (metres, the computation
+    # frame) only for a result written before ``target`` was
+    t = rec.get("target")
+    if not (isinstance(t, dict) and _num(t.get("x")) is not None):
+        t = rec.get("target_m")
+        if isinstance(t, dict) and _num(t.get("x")) is not None:
+            t = {"x": float(t["x"]) / unit_m, "y": float(t["y"]) / unit_m}
     if rec.get("status") == "ok" and isinstance(t, dict) and _num(t.get("x")) is not None:
-        dist = _hazard_distance_m(d, rec, float(t["x"]), float(t["y"]))
+        dist = _hazard_distance_m(d, rec, float(t["x"]), float(t["y"]), unit_m)
         p = rec.get("parameters", {})
         if dist:     # the declared tolerances: a margin's per-cell derated thresholds are not written
             dist["distance_rule"] = (f"to the nearest cell with slope > {p.get('slope_tolerance_deg')} deg or "
@@ -290,7 +334,18 @@ def _designate(d: str, rec: dict, names) -> dict:
     crs = (rec.get("crs") or {}).get("name", "") if isinstance(rec.get("crs"), dict) else ""
     status = rec.get("status", "")
     return {"kind": "designate", "title": f"lunarhda designate: {status}, strategy {rec.get('strategy', '')}",
-            "crs": crs, "layers": layers, "sites": sites}
+            "crs": crs, "xy_unit": _unit_label(unit, unit_m), "layers": layers, "sites": sites}
+
+
+def _unit_label(name: str, unit_m: float) -> str:
+    """Short label of a CRS's horizontal unit (m, ft, US ft, or pyproj's name)."""
+    if unit_m == 1.0:
+        return "m"
+    if abs(unit_m - 0.3048) < 1e-12:
+        return "ft"
+    if abs(unit_m - 1200 / 3937) < 1e-12:
+        return "US ft"
+    return name or f"{unit_m:g} m"
 
 
 def _map(d: str, rec: dict) -> dict:
@@ -313,8 +368,11 @@ def _map(d: str, rec: dict) -> dict:
     except Exception:                  # a CRS pyproj cannot name is only not labelled
         crs = ""
     name = os.path.basename(str(rec.get("input", {}).get("path", "")))
+    first = next(f for f in files if f.endswith(".tif"))
+    unit_m, unit = _unit_m(None, read_raster(os.path.join(d, first), 1)[4])
+    # sites.csv: x, y in the rasters' CRS units, the distances in metres (regionmap.SITE_COLUMNS)
     return {"kind": "map", "title": f"lunarhda map: {name}, {len(sites)} ranked site(s)", "crs": crs,
-            "layers": layers, "sites": sites}
+            "xy_unit": _unit_label(unit, unit_m), "layers": layers, "sites": sites}
 
 
 def _reference_dem(terrain: str, seed: int, path: str | None):
@@ -370,15 +428,22 @@ def _descent(d: str, rec: dict) -> dict:
                                height_m=f.get("height_m"), status=str(f.get("status", ""))))
     ss = rec.get("single_shot_target_xy_m")
     if ss:
-        sites.append(_site("single-shot target", ss[0], ss[1]))
+        sites.append(_site("single-shot target", ss[0], ss[1], marker="square"))
     td = (rec.get("touchdown") or {}).get("xy_m")
     if td:
         t = rec["touchdown"]
-        sites.append(_site("touchdown", td[0], td[1], slope_deg=t.get("disc_slope_deg"),
-                           position_error_m=t.get("position_error_m"),
-                           lander_safe="yes" if t.get("lander_safe") else "no"))
+        safe = t.get("safe", bool(t.get("disc_safe")) and bool(t.get("lander_safe")))
+        sites.append(_site("touchdown", td[0], td[1], safe=_verdict(safe), disc_safe=_verdict(t.get("disc_safe")),
+                           lander_safe=_verdict(t.get("lander_safe")), disc_slope_deg=t.get("disc_slope_deg"),
+                           disc_max_deviation_m=t.get("disc_max_deviation_m"),
+                           lander_tilt_deg=t.get("lander_tilt_deg"), lander_clearance_m=t.get("lander_clearance_m"),
+                           position_error_m=t.get("position_error_m"), marker="diamond"))
+    legend = [["circle", "a frame's target (P(safe) of its map)"], ["square", "single-shot target"],
+              ["diamond", "touchdown, judged on the reference DEM"]]
     return {"kind": "descent", "title": f"lunarhda descent: {terrain}, {len(frames)} frames", "crs": "",
-            "layers": layers, "sites": sites}
+            "xy_unit": "m", "layers": layers, "sites": sites, "legend": legend,
+            "columns": [["p_safe", "P(safe)"], ["height_m", "height m"], ["safe", "safe"],
+                        ["disc_safe", "disc"], ["lander_safe", "lander"]]}
 
 
 def _montecarlo(d: str) -> dict:
@@ -402,12 +467,26 @@ def _montecarlo(d: str) -> dict:
         # the thesis's algorithm by its strategy's name, ours as the report names it (issue 27)
         alg = r.get("algorithm") or "ours"
         name = r["strategy"] if alg == "thesis" else f"ours:{r['strategy']}+margin:{r.get('margin') or 'none'}"
+        # the site's own truth at touchdown (montecarlo.ROW_KEYS): not the map's means
         sites.append(_site(f"{r['terrain']} run {r['run']} {name}", r["x_m"], r["y_m"],
-                           p_safe=r.get("p_safe"), slope_deg=r.get("true_slope_deg"),
-                           roughness_m=r.get("mean_roughness_m"), cost=r.get("cost"),
-                           safe="yes" if r.get("true_safe") else "no", layer=f"reference_dem_{r['terrain']}"))
-    return {"kind": "montecarlo", "title": f"lunarhda montecarlo: {len(specs)} terrain(s), {len(rows)} runs",
-            "crs": "", "layers": layers, "sites": sites}
+                           p_safe=r.get("p_safe"), true_slope_deg=r.get("true_slope_deg"),
+                           true_max_deviation_m=r.get("true_max_deviation_m"), cost=r.get("cost"),
+                           true_safe=_verdict(r.get("true_safe")), algorithm=alg,
+                           layer=f"reference_dem_{r['terrain']}", marker="square" if alg == "thesis" else "circle"))
+    n_runs = len({(r.get("terrain"), r.get("run")) for r in rows})
+    n_alg = len({(r.get("algorithm") or "ours", r.get("strategy"), r.get("margin")) for r in rows})
+    legend = [["square", "the thesis's algorithm (its strategy)"], ["circle", "ours (strategy + margin policy)"]]
+    return {"kind": "montecarlo",
+            "title": f"lunarhda montecarlo: {len(specs)} terrain(s), {n_runs} run(s) x {n_alg} "
+                     f"strateg{'y' if n_alg == 1 else 'ies'} ({len(rows)} records)",
+            "crs": "", "xy_unit": "m", "layers": layers, "sites": sites, "legend": legend,
+            "columns": [["p_safe", "P(safe)"], ["true_slope_deg", "true slope"], ["true_max_deviation_m", "true dev m"],
+                        ["true_safe", "safe"]]}
+
+
+def _verdict(v):
+    """yes / no of a boolean verdict, None when the result has none."""
+    return None if v is None else ("yes" if v else "no")
 
 
 def load_result(result_dir: str) -> dict:
@@ -415,11 +494,9 @@ def load_result(result_dir: str) -> dict:
     (see ``make_layer``) and ``sites`` (label, x, y and their properties)."""
     d = os.fspath(result_dir)
     if not os.path.exists(d):
-        raise ViewerInputError(f"result directory not found: {d}; give the --out directory of a designate, map, "
-                               "descent or montecarlo run")
+        raise ViewerInputError(f"result directory not found: {d}; give the --out directory of a {KINDS} run")
     if not os.path.isdir(d):
-        raise ViewerInputError(f"{d} is a file, not a result directory; give the --out directory of a "
-                               "designate, map, descent or montecarlo run")
+        raise ViewerInputError(f"{d} is a file, not a result directory; give the --out directory of a {KINDS} run")
     if os.path.exists(os.path.join(d, "regionmap.json")):
         return _map(d, _read_json(os.path.join(d, "regionmap.json")))
     if os.path.exists(os.path.join(d, "campaign.json")):
@@ -434,10 +511,13 @@ def load_result(result_dir: str) -> dict:
     if os.path.exists(os.path.join(d, "runs.json")) and os.path.exists(os.path.join(d, "summary.json")):
         raise ViewerInputError(f"{d} holds a descent campaign: a table of runs, no maps or sites to show; view one "
                                "descent instead (lunarhda descent --terrain NAME --out DIR writes its view.html)")
+    if os.path.exists(os.path.join(d, "summary.json")) and os.path.exists(os.path.join(d, "summary.md")):
+        raise ViewerInputError(f"{d} holds a quadrotor experiment (lunarhda experiment): experiments cannot be "
+                               "viewed (summary.md and its figures are the result); give the --out directory of "
+                               f"a {KINDS} run")
     entries = sorted(os.listdir(d))
     raise ViewerInputError(f"{d} holds no lunarhda result (no result.json, regionmap.json or campaign.json; "
-                           f"{len(entries)} entries); give the --out directory of a designate, map, descent or "
-                           "montecarlo run")
+                           f"{len(entries)} entries); give the --out directory of a {KINDS} run")
 
 
 # --------------------------------------------------------------------------- the page
@@ -449,13 +529,18 @@ def _asset(name: str) -> str:
 def build_page(result_dir: str) -> str:
     """The HTML page of ``result_dir`` (a string)."""
     data = load_result(result_dir)
+    data.setdefault("columns", [list(c) for c in COLUMNS])
+    data.setdefault("legend", [])
+    data.setdefault("xy_unit", "m")
+    data["labels"] = LABELS
     payload = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
     title = html.escape(data["title"])
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<title>{title}</title>\n<style>{_asset('viewer.css')}</style></head>\n"
+            f"<meta name=\"generator\" content=\"{GENERATOR}\"><title>{title}</title>\n<style>{_asset('viewer.css')}</style></head>\n"
             f"<body data-ready=\"0\"><h1>{title}</h1>\n"
             "<div id=\"app\"><aside id=\"side\"><h2>Layers</h2><div id=\"layers\"></div>"
-            "<div id=\"colourbar\"></div><h2>Sites</h2><table id=\"sites\"></table></aside>"
+            "<div id=\"colourbar\"></div><h2>Sites</h2><div id=\"legend\"></div>"
+            "<div id=\"sitebox\"><table id=\"sites\"></table></div></aside>"
             "<main><canvas id=\"map\" width=\"900\" height=\"700\"></canvas><div id=\"cursor\"></div></main></div>"
             "<div id=\"tip\" hidden></div>\n"
             f"<script id=\"lunarhda-data\" type=\"application/json\">{payload}</script>\n"
@@ -466,6 +551,9 @@ def write_view(result_dir: str, out: str | None = None) -> str:
     """Write the page of ``result_dir`` to ``out`` (default ``result_dir/view.html``),
     atomically; returns the path written.
 
+    ``out`` must pass ``check_out``: it never replaces a file of the result nor any file
+    but an earlier page.
+
     Examples
     --------
     >>> write_view("out/demo")                           # doctest: +SKIP
@@ -473,12 +561,60 @@ def write_view(result_dir: str, out: str | None = None) -> str:
     """
     from .io import write_text
 
+    if out is not None:
+        check_out(result_dir, out)
     page = build_page(result_dir)
     path = os.path.join(os.fspath(result_dir), VIEW_NAME) if out is None else os.fspath(out)
     write_text(path, page)
     if os.path.basename(path) == VIEW_NAME and os.path.samefile(os.path.dirname(os.path.abspath(path)), result_dir):
         _adopt(os.fspath(result_dir), VIEW_NAME)
     return path
+
+
+def _is_page(path: str) -> bool:
+    """Whether the file ``path`` is a page ``write_view`` wrote (this version's generator tag,
+    or an earlier version's data block, near its start)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(65536)
+    except OSError:
+        return False
+    return head.startswith(b"<!DOCTYPE html>") and (
+        f'<meta name="generator" content="{GENERATOR}">'.encode() in head
+        or b'<script id="lunarhda-data" type="application/json">' in head)
+
+
+def check_out(result_dir: str, out: str) -> None:
+    """Refuse an ``out`` the page must not be written to (``ViewerOutError``, one line):
+    a path inside ``result_dir`` other than its ``view.html`` (the page never replaces a
+    file of the result it shows), a name without the ``.html`` / ``.htm`` suffix, a
+    directory, a missing parent directory, or an existing file that is not an earlier page.
+
+    Examples
+    --------
+    >>> check_out("out/demo", "out/demo/dem.tif")          # doctest: +SKIP
+    Traceback (most recent call last):
+    ...
+    lunarhda.viewer.ViewerOutError: --out out/demo/dem.tif is inside the result directory ...
+    """
+    out = os.fspath(out)
+    if not out.strip() or os.path.isdir(out) or out.endswith(os.sep):
+        raise ViewerOutError(f"--out must name a file (the HTML page), got {out!r}")
+    real = os.path.realpath(out)
+    res = os.path.realpath(os.fspath(result_dir))
+    if os.path.commonpath([real, res]) == res and real != os.path.join(res, VIEW_NAME):
+        raise ViewerOutError(f"--out {out} is inside the result directory {result_dir}, whose files the page "
+                             f"must not replace; give {os.path.join(os.fspath(result_dir), VIEW_NAME)} or a path "
+                             "outside it")
+    if not out.lower().endswith((".html", ".htm")):
+        raise ViewerOutError(f"--out {out}: the page is HTML, its name must end in .html or .htm; "
+                             f"e.g. {os.path.splitext(out)[0]}.html")
+    parent = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(parent):
+        raise ViewerOutError(f"--out {out}: the directory {parent} does not exist; create it or choose another --out")
+    if os.path.lexists(out) and not (os.path.isfile(out) and _is_page(out)):
+        raise ViewerOutError(f"--out {out} exists and is not a lunarhda view page; remove it or choose another "
+                             "--out (only an earlier page is replaced)")
 
 
 def _adopt(result_dir: str, name: str) -> None:

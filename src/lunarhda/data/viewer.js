@@ -11,10 +11,8 @@
   var data = JSON.parse(document.getElementById("lunarhda-data").textContent);
   var canvas = document.getElementById("map"), ctx = canvas.getContext("2d");
   var tip = document.getElementById("tip"), cursor = document.getElementById("cursor");
-  var LABELS = {p_safe: "P(safe)", slope_deg: "slope [deg]", roughness_m: "roughness [m]",
-                distance_rock_m: "distance to rock [m]", distance_slant_m: "distance to slant [m]",
-                cost: "cost", height_m: "height [m]", position_error_m: "position error [m]"};
-  var SKIP = {label: 1, x: 1, y: 1, layer: 1};
+  var LABELS = data.labels || {}, UNIT = data.xy_unit || "m";
+  var SKIP = {label: 1, x: 1, y: 1, layer: 1, marker: 1};
   var active = 0, view = null, hot = -1;
 
   function fmt(v) {
@@ -30,6 +28,17 @@
     var sc = Math.min(canvas.width / (b[2] - b[0]), canvas.height / (b[3] - b[1])) * 0.96;
     view = {cx: (b[0] + b[2]) / 2, cy: (b[1] + b[3]) / 2, s: sc};
   }
+  function mark(shape, u, v, r) {      // a site's marker: circle (default), square or diamond
+    ctx.beginPath();
+    if (shape === "square") {
+      ctx.rect(u - r, v - r, 2 * r, 2 * r);
+    } else if (shape === "diamond") {
+      ctx.moveTo(u, v - 1.3 * r); ctx.lineTo(u + 1.3 * r, v); ctx.lineTo(u, v + 1.3 * r); ctx.lineTo(u - 1.3 * r, v);
+      ctx.closePath();
+    } else {
+      ctx.arc(u, v, r, 0, 2 * Math.PI);
+    }
+  }
   function px(x, y) { return [canvas.width / 2 + (x - view.cx) * view.s, canvas.height / 2 - (y - view.cy) * view.s]; }
   function world(u, v) { return [view.cx + (u - canvas.width / 2) / view.s, view.cy - (v - canvas.height / 2) / view.s]; }
 
@@ -42,8 +51,7 @@
     data.sites.forEach(function (s, i) {
       if (!shown(s)) return;
       var p = px(s.x, s.y);
-      ctx.beginPath();
-      ctx.arc(p[0], p[1], i === hot ? 7 : 4.5, 0, 2 * Math.PI);
+      mark(s.marker, p[0], p[1], i === hot ? 7 : 4.5);
       ctx.fillStyle = i === hot ? "#ff2d2d" : "#ffffff";
       ctx.strokeStyle = "#000";
       ctx.lineWidth = 1.5;
@@ -76,12 +84,12 @@
     fit();
     colourbar();
     document.querySelectorAll("#sites tr.site").forEach(function (tr) {
-      tr.classList.toggle("off", !shown(data.sites[+tr.getAttribute("data-site")]));
+      tr.hidden = !shown(data.sites[+tr.getAttribute("data-site")]);     // the shown terrain's sites only
     });
     draw();
   }
   function describe(s) {
-    var lines = ["<b>" + s.label + "</b>", "x " + fmt(s.x) + ", y " + fmt(s.y)];
+    var lines = ["<b>" + s.label + "</b>", "x " + fmt(s.x) + ", y " + fmt(s.y) + " " + UNIT];
     Object.keys(s).forEach(function (k) {
       if (!SKIP[k]) lines.push((LABELS[k] || k) + ": " + fmt(s[k]));
     });
@@ -126,10 +134,11 @@
       box.appendChild(lab);
     });
     var table = document.getElementById("sites");
-    var cols = ["p_safe", "slope_deg", "roughness_m", "distance_rock_m", "distance_slant_m"];
+    var cols = data.columns.map(function (c) { return c[0]; });
     var head = document.createElement("tr");
-    ["site", "P(safe)", "slope", "rough m", "rock m", "slant m"].forEach(function (h) {
-      var th = document.createElement("th"); th.textContent = h; head.appendChild(th);
+    [["label", "site"]].concat(data.columns).forEach(function (c) {
+      var th = document.createElement("th"); th.textContent = c[1]; th.title = LABELS[c[0]] || c[0];
+      head.appendChild(th);
     });
     table.appendChild(head);
     data.sites.forEach(function (s, i) {
@@ -147,15 +156,29 @@
     });
     if (!data.sites.length) {
       var tr = document.createElement("tr"), td = document.createElement("td");
-      td.textContent = "no site (no safe site was found)"; td.colSpan = 6; tr.appendChild(td); table.appendChild(tr);
+      td.textContent = "no site (no safe site was found)"; td.colSpan = cols.length + 1; tr.appendChild(td); table.appendChild(tr);
     }
+    var leg = document.getElementById("legend");
+    data.legend.forEach(function (e) {      // which marker is which kind of site
+      var item = document.createElement("div"), c = document.createElement("canvas");
+      item.className = "entry"; item.setAttribute("data-marker", e[0]);
+      c.width = 16; c.height = 16;
+      var g = c.getContext("2d");
+      g.beginPath();
+      if (e[0] === "square") g.rect(3.5, 3.5, 9, 9);
+      else if (e[0] === "diamond") { g.moveTo(8, 2); g.lineTo(14, 8); g.lineTo(8, 14); g.lineTo(2, 8); g.closePath(); }
+      else g.arc(8, 8, 4.5, 0, 2 * Math.PI);
+      g.fillStyle = "#fff"; g.strokeStyle = "#000"; g.lineWidth = 1.5; g.fill(); g.stroke();
+      item.appendChild(c); item.appendChild(document.createTextNode(" " + e[1]));
+      leg.appendChild(item);
+    });
     var drag = null;
     canvas.addEventListener("mousedown", function (e) { drag = [e.clientX, e.clientY, view.cx, view.cy]; });
     window.addEventListener("mouseup", function () { drag = null; });
     canvas.addEventListener("mousemove", function (e) {
       var r = canvas.getBoundingClientRect(), u = (e.clientX - r.left) * canvas.width / r.width,
           v = (e.clientY - r.top) * canvas.height / r.height, w = world(u, v);
-      cursor.textContent = "x " + fmt(w[0]) + "  y " + fmt(w[1]) + (data.crs ? "  (" + data.crs + ")" : "");
+      cursor.textContent = "x " + fmt(w[0]) + "  y " + fmt(w[1]) + " " + UNIT + (data.crs ? "  (" + data.crs + ")" : "");
       if (drag) {
         view.cx = drag[2] - (e.clientX - drag[0]) / view.s;
         view.cy = drag[3] + (e.clientY - drag[1]) / view.s;
