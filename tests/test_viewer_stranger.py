@@ -64,8 +64,8 @@ def test_a_feet_crs_result_draws_its_target_in_feet_and_measures_metres(tmp_path
     ft = _designate(tmp_path, "feet", "EPSG:2994", FOOT_M)       # NAD83(HARN) / Oregon GIC Lambert (ft)
     dm, df = load_result(str(m)), load_result(str(ft))
     (sm,), (sf,) = dm["sites"], df["sites"]
-    assert (dm["xy_unit"], df["xy_unit"]) == ("m", "ft")
     assert all(_inside(sf, L) for L in df["layers"]) and all(_inside(sm, L) for L in dm["layers"])
+    assert (dm["xy_unit"], df["xy_unit"]) == ("m", "ft")
     rec = json.loads((ft / "result.json").read_text())
     assert (sf["x"], sf["y"]) == (rec["target"]["x"], rec["target"]["y"])        # the rasters' units
     assert sf["x"] * FOOT_M == pytest.approx(sm["x"], abs=1e-6) and sf["y"] * FOOT_M == pytest.approx(sm["y"], abs=1e-6)
@@ -209,12 +209,17 @@ def test_an_experiment_is_named_and_the_kinds_listed(tmp_path):
 
 # --------------------------------------------------------------------------- the browser
 
-_PROBE = """<script>(function () {
+_PROBE = """<script>(function () {   // is every column of the site table in view or reachable by scrolling?
   var side = document.getElementById("side").getBoundingClientRect();
-  var box = document.getElementById("sitebox") || document.getElementById("sites");
+  var table = document.getElementById("sites").getBoundingClientRect();
   var map = document.getElementById("map").getBoundingClientRect();
-  document.body.setAttribute("data-probe", [Math.round(box.getBoundingClientRect().right),
-    Math.round(side.right), Math.round(map.left)].join(" "));
+  var box = document.getElementById("sitebox"), scrolls = false;
+  if (box) {
+    var r = box.getBoundingClientRect(), ox = getComputedStyle(box).overflowX;
+    scrolls = (ox === "auto" || ox === "scroll") && r.right <= map.left && box.scrollWidth > box.clientWidth;
+  }
+  document.body.setAttribute("data-probe", (table.right <= map.left ? "fits" : "overflows") + " " +
+    (scrolls ? "scrolls" : "still"));
 })();</script>
 </body>"""
 
@@ -226,7 +231,7 @@ def test_the_montecarlo_page_lists_the_shown_terrains_sites_in_its_panel(results
     second = dict(data["layers"][0], name="reference_dem_copy", title="copy")
     data["layers"].append(second)
     data["sites"][-1]["layer"] = "reference_dem_copy"
-    data["sites"][-1]["label"] = "a very long label " * 4          # wider than the panel
+    data["sites"][0]["label"] = "steep run 0 ours:psafe+margin:" + "x" * 60    # one word wider than the panel
     monkeypatch.setattr(viewer, "load_result", lambda d: data)
     page = tmp_path / "mc.html"
     page.write_text(build_page("unused").replace("</body>", _PROBE, 1))
@@ -237,6 +242,6 @@ def test_the_montecarlo_page_lists_the_shown_terrains_sites_in_its_panel(results
                                                                     r.stdout)}
     last = str(len(data["sites"]) - 1)
     assert len(rows) == len(data["sites"]) and rows[last] and not any(v for k, v in rows.items() if k != last), rows
-    box_right, side_right, map_left = map(int, re.search(r'data-probe="([^"]+)"', body).group(1).split())
-    assert box_right <= side_right <= map_left, (box_right, side_right, map_left)
+    # the long label makes the table wider than its panel: it scrolls there, not under the map
+    assert re.search(r'data-probe="([^"]+)"', body).group(1) == "overflows scrolls", body
     assert re.findall(r'<div class="entry" data-marker="(\w+)"', r.stdout) == ["square", "circle"]

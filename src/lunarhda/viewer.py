@@ -530,7 +530,9 @@ def build_page(result_dir: str) -> str:
     """The HTML page of ``result_dir`` (a string)."""
     data = load_result(result_dir)
     data.setdefault("columns", [list(c) for c in COLUMNS])
-    data.setdefault("legend", [])
+    # the legend names the markers the sites use (a circle where a site names none)
+    used = {s.get("marker") or "circle" for s in data["sites"]}
+    data["legend"] = [e for e in data.get("legend", []) if e[0] in used]
     data.setdefault("xy_unit", "m")
     data["labels"] = LABELS
     payload = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
