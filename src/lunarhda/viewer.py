@@ -10,9 +10,12 @@ hover, and the site list beside the map.
 
 What each command's folder gives the page:
 
-* ``designate`` / ``demo`` (``result.json`` + GeoTIFFs): the maps as layers, the designated
-  target as the one site (its distance to hazard measured here on the written slope and
-  roughness maps against the result's tolerances);
+* ``designate`` / ``demo`` / ``stream`` (``result.json`` + GeoTIFFs): the maps as layers, the
+  designated target as the one site (its distance to hazard measured here on the written
+  slope and roughness maps against the result's tolerances);
+
+Every coordinate the page draws is in the rasters' CRS units (feet for a feet CRS: the
+record's ``target``, not its metric ``target_m``) and every distance in metres.
 * ``map`` (``regionmap.json`` + COGs + ``sites.csv``): the maps as layers, the ranked sites;
 * ``descent`` (``result.json``): the reference DEM around the site (rebuilt from the
   built-in terrain and seed, or read from the DEM file), the target of every frame, the
