@@ -102,7 +102,7 @@ def test_xarray_view_is_north_up_with_a_rioxarray_crs(tmp_path):
     dem = hda.read(LIDAR_DEM)
     res = hda.run_hda(dem, hda.HdaConfig(planes=hda.PlaneFitConfig(method="fast")), rng=0)
     ds = res.to_xarray()
-    assert ds["slope"].dims == ("y", "x") and ds["slope"].attrs["units"] == "degree"
+    assert ds["slope"].dims == ("y", "x") and ds["slope"].attrs["units"] == "deg"   # the GeoTIFFs' spelling (issue 27)
     assert np.all(np.diff(ds["y"].values) < 0) and np.all(np.diff(ds["x"].values) > 0)
     np.testing.assert_array_equal(ds["slope"].values, res.planes.slope_deg[::-1].astype(np.float32))  # float32 (issue 24)
     hda.write_outputs(res, str(tmp_path / "o"), figures=False)

@@ -60,13 +60,13 @@ def test_rio_to_raster_keeps_nodata_units_and_crs(res, tmp_path):
     with rasterio.open(path) as src:                                # GDAL's own view
         assert src.dtypes[0] == "float32"
         assert np.isnan(src.nodata)
-        assert src.tags().get("units") == "degree"
+        assert src.tags().get("units") == "deg"                    # the CLI's spelling (below)
         assert src.crs.to_epsg() == 32615
         band = src.read(1)
     np.testing.assert_array_equal(np.isnan(band), np.isnan(ds["slope"].values))
     np.testing.assert_array_equal(band, ds["slope"].values)
     back = rioxarray.open_rasterio(path).squeeze("band", drop=True)
-    assert np.isnan(back.rio.nodata) and back.attrs["units"] == "degree"
+    assert np.isnan(back.rio.nodata) and back.attrs["units"] == "deg"
     assert back.rio.crs.to_epsg() == 32615
 
 
@@ -97,3 +97,46 @@ def test_netcdf_round_trip_keeps_nodata_and_units(res, tmp_path, engine):
         dem = dem_from_dataarray(back["elevation"])
     np.testing.assert_array_equal(dem.z_m, res.dem.z_m.astype(np.float32))
     assert dem.cell_size_m == res.dem.cell_size_m and dem.origin_m == res.dem.origin_m
+
+
+def test_units_are_spelled_as_the_cli_rasters(res, tmp_path):
+    """Issue 27 (11): one unit spelling. The maps ``designate`` writes (``write_outputs``, read
+    back by GDAL) and ``to_xarray`` give every map the same unit: m, deg or 1."""
+    import rasterio
+
+    from lunarhda.outputs import write_outputs
+
+    write_outputs(res, tmp_path / "cli", figures=False)
+    ds = res.to_xarray()
+    pairs = {"dem.tif": "elevation", "smooth_planes.tif": "smooth_elevation", "slope_deg.tif": "slope",
+             "roughness_m.tif": "roughness", "cost_terrain.tif": "cost_terrain",
+             "cost_integrated.tif": "cost_integrated"}
+    for tif, var in pairs.items():
+        with rasterio.open(tmp_path / "cli" / tif) as src:
+            assert src.units == (ds[var].attrs["units"],), (tif, src.units, ds[var].attrs["units"])
+    assert {ds[v].attrs["units"] for v in ds.data_vars} == {"m", "deg", "1"}
+
+
+def test_to_raster_keeps_the_band_unit(res, tmp_path):
+    """rioxarray's ``rio.to_raster`` writes the unit as a tag only (GDAL's band unit stays
+    empty: the premise); ``lunarhda.io.xarray.to_raster`` sets the band unit and description,
+    which GDAL and rioxarray read back."""
+    import rasterio
+
+    from lunarhda.io.xarray import to_raster
+
+    ds = res.to_xarray()
+    plain, ours = tmp_path / "plain.tif", tmp_path / "ours.tif"
+    ds["slope"].rio.to_raster(plain)
+    with rasterio.open(plain) as src:
+        assert src.units == (None,) and src.tags()["units"] == "deg"
+    to_raster(ds["slope"], ours)
+    with rasterio.open(ours) as src:
+        assert src.units == ("deg",)
+        assert src.descriptions == (ds["slope"].attrs["long_name"],)
+        assert np.isnan(src.nodata) and src.crs.to_epsg() == 32615
+        np.testing.assert_array_equal(src.read(1), ds["slope"].values)
+    back = rioxarray.open_rasterio(ours).squeeze("band", drop=True)
+    assert back.attrs["units"] == "deg"
+    with pytest.raises(ValueError, match="one 2-D map"):
+        to_raster(ds.to_array(), tmp_path / "x.tif")

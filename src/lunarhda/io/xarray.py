@@ -12,13 +12,21 @@ The maps are float32 (as the GeoTIFF writers store them) with the CF encoding
 ``_FillValue = NaN`` (so ``rio.nodata`` is NaN and NaN means "not measured"), and the
 masks (``rocks``, ``slants``, ``unknown``, ``eligible``) uint8 0/1 with CF
 ``flag_values`` / ``flag_meanings``; ``units``, ``long_name`` and ``grid_mapping`` are
-attributes. All of it survives ``ds[v].rio.to_raster(path)`` and ``ds.to_netcdf(path)``
-(netCDF-3 through scipy, or netCDF-4 through h5netcdf) and reading back.
+attributes. The units are spelled as the command line's rasters spell them
+(``io.geotiff.UNIT_M``, ``UNIT_DEG``, ``UNIT_1``: ``m``, ``deg``, ``1``). All of it survives
+``ds[v].rio.to_raster(path)`` and ``ds.to_netcdf(path)`` (netCDF-3 through scipy, or
+netCDF-4 through h5netcdf) and reading back, the unit as the raster's ``units`` tag
+(``rioxarray.open_rasterio`` gives it back as ``attrs["units"]``). rioxarray (0.19) writes
+no GDAL band unit (``rasterio``'s ``.units`` stays ``(None,)``); ``to_raster(da, path)``
+here is ``da.rio.to_raster`` that also sets the band's unit and description, as
+``lunarhda designate``'s GeoTIFFs carry them.
 
 Examples
 --------
 >>> ds = res.to_xarray()                                    # doctest: +SKIP
 >>> ds["slope"].rio.to_raster("slope.tif")                  # doctest: +SKIP
+>>> from lunarhda.io.xarray import to_raster
+>>> to_raster(ds["slope"], "slope.tif")        # and rasterio's .units == ("deg",)  # doctest: +SKIP
 >>> ds.to_netcdf("maps.nc")                                 # doctest: +SKIP
 """
 from __future__ import annotations
@@ -27,26 +35,27 @@ import numpy as np
 
 from ..terrain import Dem
 from .crs import crs_info
-from .errors import require
+from .errors import MissingExtraError, require
+from .geotiff import UNIT_1, UNIT_DEG, UNIT_M
 
-__all__ = ["result_to_dataset", "dem_from_dataarray", "MAP_VARIABLES", "MASK_VARIABLES"]
+__all__ = ["result_to_dataset", "dem_from_dataarray", "to_raster", "MAP_VARIABLES", "MASK_VARIABLES"]
 
-#: variable name -> (units, long name)
+#: variable name -> (units, long name); the units are the GeoTIFF writers' (one spelling)
 MAP_VARIABLES = {
-    "elevation": ("m", "uniform DEM elevation (thesis eq. 4)"),
-    "smooth_elevation": ("m", "smooth-plane elevation at the cell (eq. 11)"),
-    "slope": ("degree", "smooth-plane slope (eq. 12)"),
-    "roughness": ("m", "roughness |Z - Zs| (eq. 13)"),
-    "cost_terrain": ("1", "terrain cost (eq. 14)"),
-    "cost_dtnr": ("1", "distance-to-nearest-rock cost (eq. 15)"),
-    "cost_dtns": ("1", "distance-to-nearest-slant cost (eq. 15)"),
-    "cost_integrated": ("1", "integrated cost (eq. 18)"),
-    "distance_rock": ("m", "distance to the nearest rock"),
-    "distance_slant": ("m", "distance to the nearest slant"),
-    "rocks": ("1", "rock cells (roughness above tolerance, or unknown)"),
-    "slants": ("1", "slant cells (slope above tolerance, or unknown)"),
-    "unknown": ("1", "cells without a fitted plane (no measurement)"),
-    "eligible": ("1", "cells a lander may be sent to"),
+    "elevation": (UNIT_M, "uniform DEM elevation (thesis eq. 4)"),
+    "smooth_elevation": (UNIT_M, "smooth-plane elevation at the cell (eq. 11)"),
+    "slope": (UNIT_DEG, "smooth-plane slope (eq. 12)"),
+    "roughness": (UNIT_M, "roughness |Z - Zs| (eq. 13)"),
+    "cost_terrain": (UNIT_1, "terrain cost (eq. 14)"),
+    "cost_dtnr": (UNIT_1, "distance-to-nearest-rock cost (eq. 15)"),
+    "cost_dtns": (UNIT_1, "distance-to-nearest-slant cost (eq. 15)"),
+    "cost_integrated": (UNIT_1, "integrated cost (eq. 18)"),
+    "distance_rock": (UNIT_M, "distance to the nearest rock"),
+    "distance_slant": (UNIT_M, "distance to the nearest slant"),
+    "rocks": (UNIT_1, "rock cells (roughness above tolerance, or unknown)"),
+    "slants": (UNIT_1, "slant cells (slope above tolerance, or unknown)"),
+    "unknown": (UNIT_1, "cells without a fitted plane (no measurement)"),
+    "eligible": (UNIT_1, "cells a lander may be sent to"),
 }
 
 
@@ -111,6 +120,43 @@ def result_to_dataset(res):
         tx, ty = res.to_crs(d.x_m, d.y_m)
         ds.attrs.update({"target_x": tx, "target_y": ty, "target_cost": d.cost})
     return ds
+
+
+def to_raster(da, path, **kwargs):
+    """``da.rio.to_raster(path, **kwargs)``, then the band's GDAL unit and description set
+    from ``attrs["units"]`` and ``attrs["long_name"]`` (rioxarray writes them as tags only).
+
+    Parameters
+    ----------
+    da : xarray.DataArray
+        One map of ``result_to_dataset`` (or any 2-D array rioxarray can write).
+    path : str or PathLike
+        A GeoTIFF (the band metadata is set in place, ``r+``).
+    **kwargs
+        Passed to ``rio.to_raster`` (``driver``, ``compress``, ...).
+
+    Examples
+    --------
+    >>> to_raster(res.to_xarray()["slope"], "slope.tif")                # doctest: +SKIP
+    >>> import rasterio; rasterio.open("slope.tif").units              # doctest: +SKIP
+    ('deg',)
+    """
+    try:
+        import rioxarray  # noqa: F401  (the .rio accessor)
+    except ImportError:
+        raise MissingExtraError("lunarhda.io.xarray.to_raster needs the optional package 'rioxarray': "
+                                "pip install rioxarray") from None
+    import rasterio
+    if da.ndim != 2:
+        raise ValueError(f"to_raster writes one 2-D map, got dims {da.dims}")
+    da.rio.to_raster(path, **kwargs)
+    units, long = da.attrs.get("units"), da.attrs.get("long_name")
+    if units or long:
+        with rasterio.open(path, "r+") as dst:
+            if units:
+                dst.set_band_unit(1, str(units))
+            if long:
+                dst.set_band_description(1, str(long))
 
 
 def dem_from_dataarray(da, cell_size_m: float | None = None) -> Dem:
