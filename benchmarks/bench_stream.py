@@ -66,18 +66,18 @@ def main():
               f"(median of {a.repeats}); ratio {b / s:.2f}x")
         cfg = hda.HdaConfig(planes=hda.PlaneFitConfig(footprint=hda.Footprint(0.2), method="fast"),
                             thresholds=hda.HazardThresholds.from_degrees(10, 0.02), gsd_m=0.01)
-        fs = hda.FrameStream(cfg, rng=0)
+        fs = hda.FrameStream(cfg, level="estimate", rng=0)     # the levelling the figures were measured with
         import warnings
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", hda.LunarhdaWarning)
             frames = [fs.add(p, timestamp_ns=i["timestamp_ns"]) for p, i in iter_bag_points(bag, TOPIC)]
         first = frames[0].timings_ms
-        print(f"FrameStream frame 0: {first['total'] / 1e3:.2f} s ({frames[0].designation.status})")
+        print(f"FrameStream frame 1: {first['total'] / 1e3:.2f} s ({frames[0].designation.status})")
         if len(frames) > 1:
             med = {k: statistics.median(f.timings_ms[k] for f in frames[1:]) / 1e3
                    for k in ("level", "fuse", "hda", "total")}
-            print("FrameStream frames 1..: median " + ", ".join(f"{k} {v:.3f} s" for k, v in med.items())
+            print("FrameStream frames 2..: median " + ", ".join(f"{k} {v:.3f} s" for k, v in med.items())
                   + f"; last status {frames[-1].designation.status}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

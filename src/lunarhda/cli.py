@@ -1594,19 +1594,30 @@ def cmd_view(a) -> int:
 
 EPILOG = ("exit codes: 0 success, 3 no safe site, 1 bad input or runtime error, 2 usage error, "
           "130 interrupted, 143 terminated")
+STREAM_EPILOG = ("a bag from point clouds (N x 3 arrays, m, camera frame), with rosbags installed:\n"
+                 "  from lunarhda.io.bag import write_pointcloud2_bag\n"
+                 "  write_pointcloud2_bag('my_bag', '/tof/points', [cloud1, cloud2, ...])\n"
+                 "(a ROS 2 bag, one PointCloud2 message a cloud), then: lunarhda stream my_bag --out out\n\n"
+                 + EPILOG)
 
 
 def _add_stream_parser(sub, dflt):
     from .stream import STREAM_LEVELS
 
     g = sub.add_parser("stream", help="every PointCloud2 message of a bag topic, in order, fused frame by frame "
-                                      "(map, P(safe) and target after each)", epilog=EPILOG)
+                                      "(map, P(safe) and target after each)", epilog=STREAM_EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     g.add_argument("bag", help="ROS 1 .bag, or a ROS 2 bag (directory, .db3 or .mcap)")
     g.add_argument("--topic", default=None, help="PointCloud2 topic (required when the bag has several)")
     g.add_argument("--out", required=True, help="output directory")
-    g.add_argument("--level", choices=STREAM_LEVELS, default="estimate",
-                   help="sensor frame to level frame, from the first frame and kept (a static sensor): estimate "
-                        "(its dominant plane declared level; default), camera-down, or none (terrain-frame points)")
+    g.add_argument("--level", choices=STREAM_LEVELS, default="auto",
+                   help="sensor frame to level frame, from the first frame and kept (a static sensor): auto "
+                        "(default, as designate: straight down; a tilted ground plane is kept as a slope and "
+                        "the run warns), estimate (its dominant plane declared level), camera-down, or none "
+                        "(terrain-frame points)")
+    g.add_argument("--pose", type=_pose, default=None, metavar="x,y,z,roll,pitch,yaw",
+                   help="a fixed sensor pose for every frame, in the terrain frame (m, degrees; Z-Y-X): at zero "
+                        "attitude the camera looks straight down, image right = +x")
     g.add_argument("--gsd", type=_num(float, 0), default=None, metavar="M",
                    help="grid spacing, m (default: the first frame's mean point spacing)")
     g.add_argument("--pad", type=_num(float, 0, lo_open=False), default=0.0, metavar="M",
@@ -1619,35 +1630,72 @@ def _add_stream_parser(sub, dflt):
     g.set_defaults(func=cmd_stream)
 
 
+def _stream_lander(a):
+    """``--lander`` of ``stream``: a name that is neither a preset nor a .json/.yaml file is a
+    bad option value (exit 2); a file that is missing or invalid stays bad input (exit 1)."""
+    from .lander import LANDER_PRESETS
+
+    if a.lander is not None and a.lander not in LANDER_PRESETS and \
+            os.path.splitext(a.lander)[1].lower() not in (".json", ".yaml", ".yml"):
+        raise UsageError(f"--lander {a.lander!r}: unknown lander; choose a preset "
+                         f"({', '.join(sorted(LANDER_PRESETS))}) or a .json/.yaml file")
+
+
 def cmd_stream(a) -> int:
     """``lunarhda stream BAG``: one read of the bag, every message of the topic in order into a
     ``FrameStream``; result.json gets the per-frame records and timings (``stream``), the
-    rasters and vectors are the last frame's fused map, through ``write_outputs``."""
+    rasters and vectors are the last fused frame's map, through ``write_outputs``. Frames are
+    numbered from 1 (messages and records); a frame with too few finite points is recorded
+    as skipped, with its reason, and the stream goes on."""
+    import numpy as np
+
     from .io import OutputDir
     from .io.bag import iter_bag_points
     from .log import stage
     from .outputs import write_outputs
-    from .stream import FrameStream
+    from .stream import FrameSkipped, FrameStream
 
+    _stream_lander(a)
+    if a.pose is not None and a.level not in ("auto", "camera-down"):
+        raise UsageError(f"--pose gives the level frame; it cannot be combined with --level {a.level}")
     cfg = _hda_config(a, gsd=a.gsd)
+    pose = None
+    if a.pose is not None:
+        x, y, z, r, p, yw = a.pose
+        pose = ((x, y, z), tuple(np.deg2rad([r, p, yw])))      # --pose in degrees, FrameStream in radians
     OutputDir(a.out, inputs=[a.bag])          # check --out before the work
     reporter = _Reporter(enabled=True)
 
     def work():
-        fs = FrameStream(cfg, level=a.level, pad_m=a.pad, rng=a.seed)
+        fs = FrameStream(cfg, level=a.level, pose=pose, pad_m=a.pad, rng=a.seed)
         frames, info, t_start = [], {}, time.perf_counter()
         stage(reporter, f"reading {a.bag}")          # logged, and told to the reporter
         t0 = time.perf_counter()
         for pts, info in iter_bag_points(a.bag, a.topic, a.max_points):
             read_ms = 1e3 * (time.perf_counter() - t0)
+            number, where = info["index"] + 1, f"{a.bag}: topic {info['topic']}, frame {info['index'] + 1}"
             last = frames[-1]["timings_ms"]["total"] / 1e3 if frames else None
-            stage(reporter, f"frame {info['index'] + 1}/{info['messages']} of {info['topic']}", last)
-            f = fs.add(pts, timestamp_ns=info["timestamp_ns"])
-            rec = f.to_record()          # its warnings in it; the last frame's are printed
+            stage(reporter, f"frame {number}/{info['messages']} of {info['topic']}", last)
+            try:
+                f = fs.add(pts, timestamp_ns=info["timestamp_ns"])
+            except FrameSkipped as exc:
+                _warn(f"{where}/{info['messages']} {exc.reason}")
+                frames.append({"frame": number, "timestamp_ns": info["timestamp_ns"], "points": exc.n_points,
+                               "status": "skipped", "reason": exc.reason, "warnings": [],
+                               "timings_ms": {"read": round(read_ms, 3),
+                                              "total": round(1e3 * (time.perf_counter() - t0), 3)}})
+                t0 = time.perf_counter()
+                continue
+            except ValueError as exc:        # the frame's own input error: name the bag, topic and frame
+                raise ValueError(f"{where}/{info['messages']}: {exc}") from None
+            rec = f.to_record()          # its warnings in it; the union of every frame's is printed
             rec["timings_ms"] = {"read": round(read_ms, 3), **rec["timings_ms"]}
             rec["timings_ms"]["total"] = round(rec["timings_ms"]["total"] + read_ms, 3)
             frames.append(rec)
             t0 = time.perf_counter()
+        if fs.last is None:
+            raise ValueError(f"{a.bag}: topic {info['topic']}: none of its {len(frames)} frames has enough finite "
+                             "points to map (every frame skipped); check the topic and the sensor's output")
         return fs, frames, info, 1e3 * (time.perf_counter() - t_start)
 
     fs, frames, info, wall_ms = _interruptible(work, reporter)
@@ -1655,23 +1703,33 @@ def cmd_stream(a) -> int:
     summary = _summary(res)
     record = res.to_record()
     acc = fs.accumulator
-    totals = [fr["timings_ms"]["total"] for fr in frames]
+    fused = [fr for fr in frames if fr["status"] != "skipped"]
+    totals = [fr["timings_ms"]["total"] for fr in fused]
     record["stream"] = {
         "bag": os.path.abspath(a.bag), "topic": info["topic"], "messages": info["messages"],
-        "frames_fused": fs.n_frames, "bag_reads": 1, "level": a.level,
+        "frames_fused": fs.n_frames, "frames_skipped": len(frames) - len(fused), "frame_numbering": "1-based",
+        "bag_reads": 1, "level": a.level,
+        "pose": None if a.pose is None else {"position_m": list(a.pose[:3]), "rpy_deg": list(a.pose[3:])},
         "grid": {"origin_m": list(acc.origin_m), "shape": list(acc.shape), "cell_size_m": acc.cell_size_m},
         "wall_ms": round(wall_ms, 3), "frame_ms_median": round(float(sorted(totals)[len(totals) // 2]), 3),
         "frames": frames}
     files, record = write_outputs(res, a.out, figures=not a.no_figures, inputs=[a.bag], command="stream",
                                   record=record)
+    for fr in fused:                     # every frame's warnings (its levelling's too), each once
+        for w in fr["warnings"]:
+            _warn(w)
     for w in record["warnings"]:
         _warn(w)
     if a.json:
         _emit(json.dumps(record, indent=2))
         return _status_code(res)
     ok = sum(fr["status"] == "ok" for fr in frames)
-    _emit(summary + f"\nstream     {fs.n_frames} frames of {info['topic']} in one read of the bag "
-          f"({ok} with a safe site; median {record['stream']['frame_ms_median']:.0f} ms a frame)"
+    skipped = len(frames) - len(fused)
+    lv = res.level_report
+    level = f"\nlevel      {lv['frame']}" if lv is not None and lv.get("mode") != "none" else ""
+    _emit(summary + level + f"\nstream     {fs.n_frames} frames of {info['topic']} fused in one read of the bag"
+          + (f", {skipped} skipped" if skipped else "")
+          + f" ({ok} with a safe site; median {record['stream']['frame_ms_median']:.0f} ms a frame)"
           f"\nwrote {len(files)} files to {os.path.abspath(a.out)}")
     return _status_code(res)
 

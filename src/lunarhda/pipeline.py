@@ -1090,7 +1090,8 @@ def run_fused(acc, config: HdaConfig, rng, *, n_used: int, points_xy=None, relie
     The sigma is the fused mean's (``acc.sampling``) when every frame was added with a
     noise model, else estimated from the fused DEM (``config.noise``); ``points_xy`` are
     the returns the unresolved-rock model plants among, ``n_used`` the returns on the grid,
-    ``relief_slope_map`` the fused relief of the interpolation term (``regrid``'s).
+    ``relief_slope_map`` the fused relief of the interpolation term (``regrid``'s); the
+    levelling report's warnings lead the result's, as in ``run_hda_points``.
     """
     dem = acc.dem()
     check_grid(dem.shape, dem.cell_size_m, config)
@@ -1105,7 +1106,8 @@ def run_fused(acc, config: HdaConfig, rng, *, n_used: int, points_xy=None, relie
         sigma = _sigma_for_dem(dem, config, None)
     geom = _points_geometry(rg, np.zeros((0, 3)))
     return _run_dem(dem, config, rng, rg, None, progress, geometry=geom, sigma=sigma, level=level,
-                    level_report=level_report, source={"format": "stream", "frames": acc.n_frames})
+                    level_report=level_report, source={"format": "stream", "frames": acc.n_frames},
+                    warnings=tuple((level_report or {}).get("warnings", ())))   # as run_hda_points
 
 
 def _check_strip(pts: np.ndarray, config: "HdaConfig") -> None:

@@ -1,7 +1,8 @@
 """Frames one at a time: the fused map, P(safe) and the target after each frame.
 
 ``FrameStream`` is the drone / robotics entry point. Each frame (an (N, 3) cloud in the
-sensor frame with an optional pose, or a ``sensor_msgs/PointCloud2`` message) is brought
+sensor frame with an optional pose, a camera-frame ``PointCloud`` from ``lunarhda.read``,
+or a ``sensor_msgs/PointCloud2`` message) is brought
 into the level frame (``lunarhda.level``), splatted into one ``fusion.DemAccumulator``
 (thesis eq. 3-4 kept across frames: the fused DEM is the weighted mean of every return
 that reached a node), and the pipeline (``run_hda``: planes, hazards, P(safe),
@@ -12,9 +13,20 @@ The grid is fixed by the first frame (its level-frame bounding box grown by ``pa
 at ``config.gsd_m`` or the first frame's mean point spacing) unless ``origin_m`` and
 ``shape`` are given; returns off the grid are not used (``StreamFrame.n_used``).
 Levelling: a frame with a ``pose`` is placed by it; a frame without one takes the level
-frame of the first frame (``level="estimate"``: its dominant plane declared level;
-``"camera-down"``: a camera looking straight down; ``"none"``: points already in a
-terrain frame, z up): a sensor without a pose is taken as static.
+frame of the first frame (``level_points`` on it: ``level="auto"``, the default, is
+designate's levelling rule: a camera looking straight down, a tilted dominant plane kept
+as a slope with a warning; ``"estimate"``: its dominant plane declared level, with a
+warning when that removes a tilt beyond the slope tolerance; ``"camera-down"``; ``"none"``:
+points already in a terrain frame, z up), or of the stream's fixed ``pose``: a sensor
+without a pose is taken as static. Poses are ``(position_m, rpy_rad)``: metres and
+radians (the command line's ``--pose`` takes degrees and converts). The levelling report's
+warnings are every frame's result warnings (``result.warnings``, ``LunarhdaWarning``).
+
+Frames are numbered from 1 (``StreamFrame.number``; every frame given to ``add``
+counts, refused ones too), in messages and in ``result.json``. A frame with fewer than
+``MIN_POINTS`` finite returns raises ``FrameSkipped`` (a ``ValueError``) and leaves the
+stream as it was, so the next frame can be added (``lunarhda stream`` records it as
+``status: "skipped"`` with its reason and goes on).
 
 Each frame is splatted with its noise model (``add(..., noise=...)``; by default the
 returns' own scatter, ``EmpiricalNoise``, as ``run_hda_points`` does), so the height
@@ -29,10 +41,10 @@ points. Every random draw comes from one Generator seeded once
 Examples
 --------
 >>> import lunarhda as hda
->>> fs = hda.FrameStream(hda.HdaConfig(gsd_m=0.02), level="estimate", rng=0)   # doctest: +SKIP
+>>> fs = hda.FrameStream(hda.HdaConfig(gsd_m=0.02), rng=0)                     # doctest: +SKIP
 >>> for points in frames:                                                       # doctest: +SKIP
 ...     f = fs.add(points)
-...     print(f.index, f.designation.status, f.target, f.timings_ms["total"])
+...     print(f.number, f.designation.status, f.target, f.timings_ms["total"])
 """
 from __future__ import annotations
 
@@ -48,20 +60,38 @@ from .pipeline import MIN_POINTS, HdaConfig, HdaResult, run_fused
 from .regrid import estimate_gsd
 from .sampling import EmpiricalNoise, relief_map
 
-__all__ = ["FrameStream", "StreamFrame", "STREAM_LEVELS"]
+__all__ = ["FrameStream", "StreamFrame", "FrameSkipped", "STREAM_LEVELS"]
 
-#: how a frame without a pose reaches the level frame (module docstring)
-STREAM_LEVELS = ("estimate", "camera-down", "none")
+#: how a frame without a pose reaches the level frame (module docstring; ``level.LEVEL_MODES``)
+STREAM_LEVELS = ("auto", "estimate", "camera-down", "none")
+
+
+class FrameSkipped(ValueError):
+    """A frame with too few finite returns: not fused, the stream unchanged.
+
+    Attributes
+    ----------
+    number : int
+        The frame's number (1-based).
+    n_points : int
+        Its finite returns.
+    reason : str
+        Why it was skipped, in words.
+    """
+
+    def __init__(self, number: int, n_points: int, reason: str):
+        super().__init__(f"frame {number} {reason}")
+        self.number, self.n_points, self.reason = number, n_points, reason
 
 
 @dataclass(frozen=True)
 class StreamFrame:
-    """One frame's answer: the pipeline on the map fused from frames ``0..index``.
+    """One frame's answer: the pipeline on the map fused from every frame up to this one.
 
     Attributes
     ----------
-    index : int
-        Frames added before this one.
+    number : int
+        The frame's number, from 1 (every frame given to ``add`` counts, skipped ones too).
     n_points : int
         Finite returns of the frame.
     n_used : int
@@ -73,7 +103,7 @@ class StreamFrame:
         ``level``, ``fuse``, ``hda`` and ``total`` (ms, wall time of this frame).
     """
 
-    index: int
+    number: int
     n_points: int
     n_used: int
     timestamp_ns: int | None
@@ -104,7 +134,7 @@ class StreamFrame:
         """The frame's entry in ``result.json`` (``frames``)."""
         d = self.result.designation
         known = np.isfinite(self.dem.z_m)
-        rec = {"index": self.index, "timestamp_ns": self.timestamp_ns, "points": self.n_points,
+        rec = {"frame": self.number, "timestamp_ns": self.timestamp_ns, "points": self.n_points,
                "points_used": self.n_used, "known_fraction": float(known.mean()), "status": d.status,
                "target": None, "cost": None, "p_safe": None, "warnings": list(self.result.warnings),
                "timings_ms": {k: round(float(v), 3) for k, v in self.timings_ms.items()}}
@@ -126,8 +156,12 @@ class FrameStream:
     config : HdaConfig or None
         The pipeline's configuration (None: ``HdaConfig()``); ``gsd_m`` is the grid's
         cell size (None: the first frame's mean point spacing).
-    level : {"estimate", "camera-down", "none"}
-        How a frame without a pose reaches the level frame.
+    level : {"auto", "estimate", "camera-down", "none"}
+        How a frame without a pose reaches the level frame (module docstring); "auto"
+        (default) is designate's levelling rule.
+    pose : (position_m (3,), rpy_rad (3,)) or None
+        A fixed sensor pose for every frame without its own (m; roll, pitch, yaw in
+        radians, Z-Y-X, ``level.frame_from_pose``); with ``level`` "auto" or "camera-down".
     origin_m, shape : optional
         A fixed grid (level frame, m); default: the first frame's.
     pad_m : float
@@ -136,12 +170,20 @@ class FrameStream:
         Seeds every draw of the stream (levelling RANSAC, LMedS triples).
     """
 
-    def __init__(self, config: HdaConfig | None = None, *, level="estimate", origin_m=None, shape=None,
+    def __init__(self, config: HdaConfig | None = None, *, level="auto", pose=None, origin_m=None, shape=None,
                  pad_m=0.0, rng=None):
         self.config = HdaConfig() if config is None else config
         if not isinstance(self.config, HdaConfig):
             raise TypeError(f"config must be an HdaConfig, got {type(self.config).__name__}")
         self.level = one_of("level", level, STREAM_LEVELS)
+        if pose is not None:
+            from .level import frame_from_pose
+
+            if self.level not in ("auto", "camera-down"):
+                raise ValueError(f"a sensor pose gives the level frame; it cannot be combined with level {level!r} "
+                                 "(use level='auto')")
+            frame_from_pose(*pose)          # checked now: 3 finite positions (m) and 3 angles (rad)
+        self.pose = pose
         if (origin_m is None) != (shape is None):
             raise ValueError("give origin_m and shape together (a fixed grid), or neither (the first frame's)")
         if not (np.isfinite(pad_m) and pad_m >= 0):
@@ -153,6 +195,7 @@ class FrameStream:
         self.level_frame = None          # the first frame's (frames without a pose reuse it)
         self.level_report = None
         self.last: StreamFrame | None = None
+        self.n_given = 0                 # frames given to add, skipped ones too (numbers them)
         self.n_used = 0                  # returns on the grid, all frames
         self._xy = np.zeros((0, 2))      # every frame's returns (x, y), grown by doubling
         self._n_xy = 0
@@ -163,22 +206,26 @@ class FrameStream:
         return 0 if self.accumulator is None else self.accumulator.n_frames
 
     def _to_level(self, pts: np.ndarray, pose):
+        """The frame in the level frame, and the levelling report that applies to it: its own
+        (a frame with a pose, or the first frame) or the first frame's (kept, a static sensor)."""
         from .io.pointcloud import PointCloud
         from .level import level_points
 
-        if pose is not None or self.level_frame is None and self.level != "none":
-            mode = "auto" if pose is not None else self.level
-            cloud = level_points(PointCloud(pts, "camera"), mode, pose=pose, rng=self.rng,
-                                 slope_tolerance_rad=self.config.thresholds.slope_rad)
-            if pose is None or self.level_report is None:
+        first = self.level_frame is None and self.level != "none"
+        if pose is None and first:
+            pose = self.pose                   # the stream's fixed pose (or None: self.level decides)
+        if pose is not None or first:
+            cloud = level_points(PointCloud(pts, "camera"), "auto" if pose is not None else self.level, pose=pose,
+                                 rng=self.rng, slope_tolerance_rad=self.config.thresholds.slope_rad)
+            if first or self.level_report is None:
                 self.level_frame, self.level_report = cloud.level, cloud.level_report
-            return cloud.points
+            return cloud.points, cloud.level_report
         if self.level_frame is None:           # level="none": already a terrain frame
             if self.level_report is None:
                 self.level_report = {"mode": "none", "frame": "the input's own (terrain, z up)",
                                      "estimated": False, "warnings": []}
-            return pts
-        return self.level_frame.apply(pts)
+            return pts, self.level_report
+        return self.level_frame.apply(pts), self.level_report
 
     def _make_grid(self, pts: np.ndarray):
         s = self.config.gsd_m if self.config.gsd_m is not None else estimate_gsd(pts)
@@ -198,11 +245,16 @@ class FrameStream:
 
         Parameters
         ----------
-        points : (N, 3) float array, m
+        points : (N, 3) float array, m, or PointCloud
             The frame in the sensor frame (or the terrain frame with ``level="none"``);
-            rows with NaN or infinite coordinates are dropped.
+            rows with NaN or infinite coordinates are dropped. A ``PointCloud`` from
+            ``lunarhda.read`` in the camera frame (PCD, depth image, bag) is levelled as
+            the stream's ``level`` says; a terrain-frame one without a CRS is taken with
+            ``level="none"``; any other is refused (``ValueError``, one line).
         pose : (position_m (3,), rpy_rad (3,)) or None
-            The sensor's pose in the terrain frame (``level.level_points``).
+            The sensor's pose in the terrain frame: metres, and roll, pitch, yaw in
+            radians (``level.frame_from_pose``); None: the stream's ``pose``, else its
+            first frame's level frame.
         noise : RayNoise, SensorNoise, EmpiricalNoise or None
             The frame's measurement model, for the fused-mean sigma.
         timestamp_ns : int or None
@@ -210,22 +262,62 @@ class FrameStream:
         Returns
         -------
         StreamFrame
+
+        Raises
+        ------
+        FrameSkipped
+            Fewer than ``MIN_POINTS`` finite returns: the frame is not fused and the stream
+            is unchanged (but for the frame count), so the next frame can be added.
+
+        Examples
+        --------
+        >>> import lunarhda as hda
+        >>> fs = hda.FrameStream(hda.HdaConfig(gsd_m=0.02))                       # doctest: +SKIP
+        >>> f = fs.add(hda.read("frame.pcd"))          # camera frame, --level auto's rule  # doctest: +SKIP
+        >>> f.number, f.designation.status, f.result.warnings                     # doctest: +SKIP
         """
         frame = self._add(points, pose, noise, timestamp_ns)
         warn_result(frame.result.warnings)
         return frame
 
-    def _add(self, points, pose, noise, timestamp_ns) -> StreamFrame:
-        t0 = time.perf_counter()
-        pts = np.asarray(points, dtype=float)
+    def _points(self, points) -> np.ndarray:
+        """A frame's (N, 3) array: an array as given, or a ``PointCloud``'s points in metres."""
+        from .io.pointcloud import PointCloud
+
+        if isinstance(points, PointCloud):
+            where = points.source.get("path", "the PointCloud")
+            if points.frame == "camera":
+                if self.level == "none":
+                    raise ValueError(f"{where} is in a camera frame, but the stream has level='none' (terrain-frame "
+                                     "points): give FrameStream(level='auto') (or 'estimate', 'camera-down')")
+                return points.points_m()
+            if points.crs is not None:
+                raise ValueError(f"{where} is georeferenced ({points.crs.name}), but a stream's map has no CRS: "
+                                 "designate it with lunarhda.run_hda_points")
+            if self.level != "none":
+                raise ValueError(f"{where} is in a {points.frame} frame (z up), not a camera frame: stream it with "
+                                 "FrameStream(level='none')")
+            return points.points_m()
+        try:
+            pts = np.asarray(points, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(f"points must be an (N, 3) float array (m) or a lunarhda PointCloud, got "
+                            f"{type(points).__name__}") from None
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+        return pts
+
+    def _add(self, points, pose, noise, timestamp_ns) -> StreamFrame:
+        t0 = time.perf_counter()
+        self.n_given += 1
+        number = self.n_given
+        pts = self._points(points)
         pts = pts[np.isfinite(pts).all(axis=1)]
         if pts.shape[0] < MIN_POINTS:
-            raise ValueError(f"frame {self.n_frames} has {pts.shape[0]} finite points, need at least {MIN_POINTS}")
-        index = self.n_frames
-        stage(None, f"frame {index}: levelling {pts.shape[0]} points")
-        level = self._to_level(pts, pose)
+            raise FrameSkipped(number, int(pts.shape[0]),
+                               f"has {pts.shape[0]} finite points, need at least {MIN_POINTS}: skipped")
+        stage(None, f"frame {number}: levelling {pts.shape[0]} points")
+        level, report = self._to_level(pts, pose)
         t1 = time.perf_counter()
         if self.accumulator is None:
             self._make_grid(level)
@@ -234,11 +326,11 @@ class FrameStream:
         t2 = time.perf_counter()
         res = run_fused(acc, self.config, self.rng, n_used=self.n_used, points_xy=self._keep_xy(level),
                         relief_slope_map=relief, progress=lambda m, sec: None, level=self.level_frame,
-                        level_report=self.level_report)
+                        level_report=report)
         t3 = time.perf_counter()
         timings = {"level": 1e3 * (t1 - t0), "fuse": 1e3 * (t2 - t1), "hda": 1e3 * (t3 - t2),
                    "total": 1e3 * (t3 - t0)}
-        self.last = StreamFrame(index, int(pts.shape[0]), int(used), timestamp_ns, res, timings)
+        self.last = StreamFrame(number, int(pts.shape[0]), int(used), timestamp_ns, res, timings)
         return self.last
 
     def _fuse(self, acc: DemAccumulator, pts: np.ndarray, noise):

@@ -6,6 +6,8 @@ against the data length. Messages are chosen by topic and index (negative indice
 from the end: -1 is the last message, as in Python), or by the time nearest to
 ``time_ns``; the bag is streamed, never loaded whole. ``iter_bag_points`` yields every
 message of a topic in order from one open of the bag (``lunarhda stream``).
+``write_pointcloud2_bag`` makes a ROS 2 bag from (N, 3) clouds, for ``lunarhda stream`` or
+``designate`` when no bag is at hand.
 """
 from __future__ import annotations
 
@@ -171,7 +173,8 @@ def iter_bag_points(path, topic: str | None = None, max_points: int | None = Non
     Yields
     ------
     points : (N, 3) float array (NaN rows kept)
-    info : dict with topic, index, messages (on the topic), timestamp_ns, frame_id
+    info : dict with topic, index (0-based; ``lunarhda stream`` numbers frames index + 1),
+        messages (on the topic), timestamp_ns, frame_id
 
     The bag stays open while the generator runs (close it, or run it out, to release it).
     Errors are ``InputError`` as in ``read_bag_points``.
@@ -180,14 +183,41 @@ def iter_bag_points(path, topic: str | None = None, max_points: int | None = Non
     with _open_bag(path) as reader:
         conns, total = _topic_connections(reader, path, topic)
         for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
-            yield _decoded(reader, path, (i, conn, t, raw), total, max_points, f"message {i}: ")
+            yield _decoded(reader, path, (i, conn, t, raw), total, max_points,
+                           f"topic {conn.topic}, frame {i + 1}/{total}: ")
 
 
 def write_pointcloud2_bag(path, topic: str, clouds: list[np.ndarray], *, big_endian: bool = False,
                           pad_bytes: int = 0, start_ns: int = 1_000_000_000, period_ns: int = 100_000_000):
-    """Write float32 x, y, z clouds as a ROS 2 bag (each cloud one message).
+    """Write (N, 3) clouds as a ROS 2 bag, one ``sensor_msgs/PointCloud2`` message a cloud.
 
-    ``pad_bytes`` adds unused bytes to every point (``point_step`` > 12), as real drivers do.
+    The way to a bag for ``lunarhda stream`` (or ``designate --topic``) from clouds in hand,
+    e.g. depth frames read with ``lunarhda.read`` (``.points``, camera frame). x, y, z are
+    stored as float32, ``frame_id`` "tof", header stamps ``start_ns + k * period_ns``.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The bag directory to create (it must not exist).
+    topic : str
+        The topic of every message.
+    clouds : list of (N, 3) float arrays, m
+        One message each; NaN rows are kept (``is_dense`` False).
+    big_endian : bool
+        Store big-endian floats (``is_bigendian``).
+    pad_bytes : int
+        Unused bytes added to every point (``point_step`` > 12), as real drivers do.
+    start_ns, period_ns : int
+        Time of the first message and between messages, ns.
+
+    Examples
+    --------
+    >>> import lunarhda as hda                                           # doctest: +SKIP
+    >>> from lunarhda.io.bag import write_pointcloud2_bag                # doctest: +SKIP
+    >>> frames = [hda.read(f).points for f in ("a.pcd", "b.pcd")]        # doctest: +SKIP
+    >>> write_pointcloud2_bag("my_bag", "/tof/points", frames)           # doctest: +SKIP
+
+    then ``lunarhda stream my_bag --out out``.
     """
     require("rosbags", "ros", "writing ROS bags")
     from rosbags.rosbag2 import Writer
