@@ -1688,7 +1688,7 @@ def cmd_stream(a) -> int:
                 continue
             except ValueError as exc:        # the frame's own input error: name the bag, topic and frame
                 raise ValueError(f"{where}/{info['messages']}: {exc}") from None
-            rec = f.to_record()          # its warnings in it; the union of every frame's is printed
+            rec = f.to_record()          # its warnings in it; the last frame's are printed
             rec["timings_ms"] = {"read": round(read_ms, 3), **rec["timings_ms"]}
             rec["timings_ms"]["total"] = round(rec["timings_ms"]["total"] + read_ms, 3)
             frames.append(rec)
@@ -1715,10 +1715,7 @@ def cmd_stream(a) -> int:
         "frames": frames}
     files, record = write_outputs(res, a.out, figures=not a.no_figures, inputs=[a.bag], command="stream",
                                   record=record)
-    for fr in fused:                     # every frame's warnings (its levelling's too), each once
-        for w in fr["warnings"]:
-            _warn(w)
-    for w in record["warnings"]:
+    for w in record["warnings"]:         # the last frame's, the (static) levelling's among them
         _warn(w)
     if a.json:
         _emit(json.dumps(record, indent=2))
