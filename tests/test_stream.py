@@ -309,6 +309,10 @@ def test_a_fixed_pose_places_every_frame(tmp_path, capsys):
         assert rec["target"]["x"] == pytest.approx(last.target[0], abs=1e-3)
     with pytest.raises(ValueError, match="cannot be combined with level 'estimate'"):
         hda.FrameStream(level="estimate", pose=pose)
+    with pytest.raises(ValueError, match="pose angles are radians"):            # degrees by mistake
+        hda.FrameStream(pose=((6.0, 5.0, 20.0), (2.0, -3.0, 30.0)))
+    with pytest.raises(ValueError, match="pose angles are radians"):
+        hda.FrameStream(cfg, level="none").add(cams[0], ((6.0, 5.0, 20.0), (2.0, -3.0, 30.0)))
     assert main(["stream", path, "--out", str(tmp_path / "o2"), "--pose", "0,0,1,0,0,0", "--level", "estimate"]) == 2
     assert "--pose" in capsys.readouterr().err and not (tmp_path / "o2").exists()
 

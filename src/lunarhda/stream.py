@@ -66,6 +66,15 @@ __all__ = ["FrameStream", "StreamFrame", "FrameSkipped", "STREAM_LEVELS"]
 STREAM_LEVELS = ("auto", "estimate", "camera-down", "none")
 
 
+def _radians(pose):
+    """``pose`` as given, refused when an angle exceeds 2 pi (degrees passed for radians)."""
+    rpy = np.asarray(pose[1], dtype=float)
+    if rpy.shape == (3,) and np.isfinite(rpy).all() and np.abs(rpy).max() > 2 * np.pi:
+        raise ValueError(f"pose angles are radians (roll, pitch, yaw), got {tuple(float(v) for v in rpy)}: "
+                         "beyond 2 pi, so likely degrees; pass numpy.deg2rad(...) of them")
+    return pose
+
+
 class FrameSkipped(ValueError):
     """A frame with too few finite returns: not fused, the stream unchanged.
 
@@ -182,7 +191,7 @@ class FrameStream:
             if self.level not in ("auto", "camera-down"):
                 raise ValueError(f"a sensor pose gives the level frame; it cannot be combined with level {level!r} "
                                  "(use level='auto')")
-            frame_from_pose(*pose)          # checked now: 3 finite positions (m) and 3 angles (rad)
+            frame_from_pose(*_radians(pose))   # checked now: 3 finite positions (m) and 3 angles (rad)
         self.pose = pose
         if (origin_m is None) != (shape is None):
             raise ValueError("give origin_m and shape together (a fixed grid), or neither (the first frame's)")
@@ -215,6 +224,8 @@ class FrameStream:
         if pose is None and first:
             pose = self.pose                   # the stream's fixed pose (or None: self.level decides)
         if pose is not None or first:
+            if pose is not None:
+                _radians(pose)
             cloud = level_points(PointCloud(pts, "camera"), "auto" if pose is not None else self.level, pose=pose,
                                  rng=self.rng, slope_tolerance_rad=self.config.thresholds.slope_rad)
             if first or self.level_report is None:
