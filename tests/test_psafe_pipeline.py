@@ -169,8 +169,8 @@ def test_cli_psafe_errors(tmp_path, field, capsys):
     assert main(base + ["--lander", str(tmp_path / "bad.json")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "lander" in err[0]
-    assert main(base + ["--lander", "moon"]) == 1
-    assert "unknown lander 'moon'" in capsys.readouterr().err
+    assert main(base + ["--lander", "moon"]) == 2         # an unknown preset is a bad option value
+    assert "--lander 'moon': unknown lander; choose a preset" in capsys.readouterr().err
     assert main(base + ["--strategy", "psafe", "--noise", "none"]) == 2
     # nothing reaches P = 1 under a 0.3 m sigma: no safe site, exit 3
     assert main(base + ["--height-sigma", "0.3", "--min-psafe", "1"]) == 3

@@ -540,6 +540,7 @@ def _psafe_kwargs(a) -> dict:
         raise UsageError(f"--height-sigma is used by --noise auto, not --noise {a.noise}")
     from .unresolved import RockModel
 
+    _check_lander_option(a)
     return dict(lander=a.lander, psafe=PsafeConfig(orientation_step_rad=_m.radians(a.orientation_step)),
                 noise=a.noise, height_sigma_m=a.height_sigma,
                 min_psafe=None if a.min_psafe == "none" else a.min_psafe,
@@ -1342,6 +1343,7 @@ def cmd_map(a) -> int:
         raise UsageError("--height-sigma applies with --lander")
     hook = None
     if a.lander is not None:
+        _check_lander_option(a)
         from .psafe import LanderSiteProbability
 
         hook = LanderSiteProbability(a.lander, a.height_sigma)
@@ -1464,6 +1466,7 @@ def _descent_config(a):
 
     from .descent import DescentConfig, DivertModel, FlashLidar, NavigationError
 
+    _check_lander_option(a)
     D = DescentConfig()
     frames = a.frames if a.frames is not None else (None if a.rate is not None else D.frames)
     return DescentConfig(divert=replace(D.divert, max_accel_mps2=a.max_accel, commit_height_m=a.commit_height),
@@ -1646,9 +1649,9 @@ def _add_stream_parser(sub, dflt):
     g.set_defaults(func=cmd_stream)
 
 
-def _stream_lander(a):
-    """``--lander`` of ``stream``: a name that is neither a preset nor a .json/.yaml file is a
-    bad option value (exit 2); a file that is missing or invalid stays bad input (exit 1)."""
+def _check_lander_option(a):
+    """``--lander`` of every command: a name that is neither a preset nor a .json/.yaml file is
+    a bad option value (exit 2); a file that is missing or invalid stays bad input (exit 1)."""
     from .lander import LANDER_PRESETS
 
     if a.lander is not None and a.lander not in LANDER_PRESETS and \
@@ -1671,7 +1674,7 @@ def cmd_stream(a) -> int:
     from .outputs import write_outputs
     from .stream import FrameSkipped, FrameStream
 
-    _stream_lander(a)
+    _check_lander_option(a)
     if a.pose is not None and a.level not in ("auto", "camera-down"):
         raise UsageError(f"--pose gives the level frame; it cannot be combined with --level {a.level}")
     cfg = _hda_config(a, gsd=a.gsd)
