@@ -57,7 +57,7 @@ __all__ = ["TerrainSpec", "CampaignConfig", "build_scenario", "run_one", "run_ba
            "run_campaign", "finalise", "summarise", "wilson_interval", "bootstrap_rmse",
            "load_runs", "COLUMNS", "calibration", "CALIBRATION_EDGES", "CALIBRATION_MIN_RUNS",
            "CALIBRATION_TOLERANCE", "CALIBRATION_RULES", "SENSORS", "PATHS", "ALGORITHMS",
-           "thesis_result", "bootstrap_mean", "summary_key"]
+           "thesis_result", "bootstrap_mean", "summary_key", "PartsJob", "run_parts"]
 
 #: reliability-table bins of predicted P(safe): tenths, the top tenth split at 0.95 and 0.99
 CALIBRATION_EDGES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 1.0)
@@ -459,10 +459,11 @@ def load_runs(out_dir: str) -> list[dict]:
 
 
 class _Progress:
-    def __init__(self, total: int, done: int, enabled: bool):
+    def __init__(self, total: int, done: int, enabled: bool, label: str = "montecarlo"):
         self.total, self.done0, self.done = total, done, done
         self.t0 = time.perf_counter()
         self.enabled = enabled
+        self.label = label
         self.tty = sys.stderr.isatty()
         self.last_pct = -1
 
@@ -475,7 +476,7 @@ class _Progress:
         eta = (self.total - self.done) / rate if rate > 0 else float("inf")
         width = 30
         fill = int(width * self.done / self.total)
-        line = (f"montecarlo [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} runs"
+        line = (f"{self.label} [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} runs"
                 f"  {rate:5.1f} runs/s  ETA {eta:5.0f} s")
         pct = int(100 * self.done / self.total) // 10
         if self.tty:
@@ -512,9 +513,61 @@ def run_campaign(config: CampaignConfig, out_dir: str, *, workers: int | None = 
 
     for module in ("pyarrow", "matplotlib") + (() if workers == 0 and scheduler is None else ("distributed",)):
         require(module, "campaign", "a Monte Carlo campaign")
-    # Everything that can fail is checked before anything is written: the terrains (built
-    # once here and shipped to the workers, which need not see the user's files), the
-    # state of out_dir, and the cluster or scheduler.
+
+    def prepare():
+        scenarios = [build_scenario(spec, config.terrain_seed) for spec in config.terrains]
+        for scen in scenarios:
+            check_scenario(scen, config)
+        return scenarios
+
+    job = PartsJob(record=config.to_record(), tasks=config.tasks(),
+                   part_name=functools.partial(_part_name, config),
+                   write_part=_write_part, part_ok=functools.partial(_part_ok, config),
+                   run_local=lambda ti, r, data: run_one(config, ti, r),
+                   run_batch=run_batch, config=config, prepare=prepare, label="montecarlo")
+    written, elapsed = run_parts(job, out_dir, workers=workers, scheduler=scheduler, resume=resume,
+                                 progress=progress, _stop_after=_stop_after)
+    return finalise(config, out_dir, elapsed_s=elapsed, computed=written)
+
+
+# --------------------------------------------------------------------------- the resume scheme
+
+@dataclass(frozen=True)
+class PartsJob:
+    """What ``run_parts`` runs: one part file per ``(terrain_index, run)`` task.
+
+    ``record`` is the campaign's ``campaign.json`` (a resume must match it);
+    ``part_name(ti, r)`` names a task's part in ``parts/`` (its extension marks parts);
+    ``write_part(path, records)`` writes one atomically (``io.atomic_output``);
+    ``part_ok(path, ti, r)`` says whether a part on disk is complete; ``prepare()``
+    builds (and checks) the per-terrain data before anything is written;
+    ``run_local(ti, r, data[ti])`` computes a task in this process and
+    ``run_batch(config, ti, runs, data[ti])`` several on a Dask worker, returning
+    ``(run, records)`` pairs; ``config`` is shipped to the workers once.
+    """
+
+    record: dict
+    tasks: list
+    part_name: object
+    write_part: object
+    part_ok: object
+    run_local: object
+    run_batch: object
+    config: object
+    prepare: object
+    label: str
+
+
+def run_parts(job: PartsJob, out_dir: str, *, workers: int | None = None, scheduler: str | None = None,
+              resume: bool = False, progress: bool = True, _stop_after: int | None = None) -> tuple[int, float]:
+    """Compute every task of ``job`` not yet in ``out_dir/parts`` (the one resume scheme).
+
+    Everything that can fail is checked before anything is written (``job.prepare``, the
+    state of ``out_dir``, the cluster); ``out_dir`` is locked (``io.writers.OutLock``); each
+    finished task is written at once as its own part, so that a killed campaign resumes
+    (``resume=True``) with nothing lost, recomputed or duplicated; temporary, empty or
+    corrupt parts are removed and recomputed. Returns (tasks computed, seconds).
+    """
     if not str(out_dir).strip():
         raise ValueError(f"--out must name a directory, got {out_dir!r}")
     out_dir = os.path.abspath(out_dir)
@@ -531,7 +584,7 @@ def run_campaign(config: CampaignConfig, out_dir: str, *, workers: int | None = 
         d = os.path.dirname(d)
     lock = OutLock(out_dir).acquire()
     try:
-        return _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _stop_after)
+        return _parts_locked(job, out_dir, workers, scheduler, resume, progress, _stop_after)
     finally:
         lock.release()
         for d in made if not os.path.exists(out_dir) else ():   # the lock made them: empty
@@ -539,16 +592,12 @@ def run_campaign(config: CampaignConfig, out_dir: str, *, workers: int | None = 
                 os.rmdir(d)
 
 
-def _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _stop_after) -> dict:
-    """``run_campaign`` once it holds ``out_dir``'s lock."""
-    scenarios = [build_scenario(spec, config.terrain_seed) for spec in config.terrains]
-    for scen in scenarios:
-        check_scenario(scen, config)
+def _parts_locked(job: PartsJob, out_dir, workers, scheduler, resume, progress, _stop_after):
+    """``run_parts`` once it holds ``out_dir``'s lock."""
+    data = job.prepare()
     parts = os.path.join(out_dir, "parts")
     manifest = os.path.join(out_dir, "campaign.json")
-    record = json.loads(json.dumps(config.to_record()))
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise ValueError(f"--out must be a directory, got an existing file: {out_dir}")
+    record = json.loads(json.dumps(job.record))
     if os.path.exists(manifest):
         try:
             with open(manifest) as fh:
@@ -558,8 +607,9 @@ def _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _sto
         if not resume:
             raise ValueError(f"{out_dir} already holds a campaign; use --resume or another --out")
         if old != record:
-            changed = [t["path"] for t, u in zip(old.get("terrains", []), record["terrains"])
-                       if t.get("path") and t.get("path") == u.get("path") and t.get("sha256") != u.get("sha256")]
+            changed = [t["path"] for t, u in zip(old.get("terrains", []), record.get("terrains", []))
+                       if isinstance(t, dict) and isinstance(u, dict)
+                       and t.get("path") and t.get("path") == u.get("path") and t.get("sha256") != u.get("sha256")]
             if changed:
                 raise ValueError(f"--resume: the DEM {changed[0]} changed since the campaign in {out_dir} began "
                                  "(its content hash differs); start a new campaign")
@@ -570,8 +620,8 @@ def _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _sto
         shown = ", ".join(repr(e) for e in sorted(os.listdir(out_dir))[:3])
         raise ValueError(f"--out {out_dir} is not empty and holds no campaign ({shown}); choose a new or "
                          "empty directory")
-    done = _valid_parts(config, parts) if os.path.isdir(parts) else set()
-    todo = [(ti, r) for ti, r in config.tasks() if (ti, r) not in done]
+    done = _valid_parts(job, parts) if os.path.isdir(parts) else set()
+    todo = [(ti, r) for ti, r in job.tasks if (ti, r) not in done]
     with contextlib.ExitStack() as stack:
         client = None
         if todo and not (workers == 0 and scheduler is None):
@@ -579,7 +629,7 @@ def _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _sto
 
             if progress:
                 n = workers if workers is not None else (os.cpu_count() or 1)
-                sys.stderr.write(f"montecarlo: {'connecting to ' + scheduler if scheduler else f'starting {n} Dask workers'}"
+                sys.stderr.write(f"{job.label}: {'connecting to ' + scheduler if scheduler else f'starting {n} Dask workers'}"
                                  f" for {len(todo)} runs\n")
                 sys.stderr.flush()
             client = stack.enter_context(dask_client(workers=workers, scheduler=scheduler))
@@ -590,13 +640,14 @@ def _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _sto
             write_json(manifest, record)
         # a failure before the first run is written leaves nothing behind (and so does not
         # block a plain rerun with "already holds a campaign")
-        stack.callback(_remove_if_no_part, created, parts)
-        bar = _Progress(len(config.tasks()), len(config.tasks()) - len(todo), progress)
+        ext = os.path.splitext(job.part_name(*job.tasks[0]))[1]
+        stack.callback(_remove_if_no_part, created, parts, ext)
+        bar = _Progress(len(job.tasks), len(job.tasks) - len(todo), progress, job.label)
         written = 0
 
         def _done(ti, r, records):
             nonlocal written
-            _write_part(os.path.join(parts, _part_name(config, ti, r)), records)
+            job.write_part(os.path.join(parts, job.part_name(ti, r)), records)
             written += 1
             bar.step()
             if _stop_after is not None and written >= _stop_after:
@@ -605,24 +656,24 @@ def _campaign_locked(config, out_dir, workers, scheduler, resume, progress, _sto
         t0 = time.perf_counter()
         if todo and client is None:
             for ti, r in todo:
-                _done(ti, r, run_one(config, ti, r))
+                _done(ti, r, job.run_local(ti, r, data[ti]))
         elif todo:
             from dask.distributed import as_completed
 
-            cfg = client.scatter(config, broadcast=True)
-            scen = client.scatter(scenarios, broadcast=True)
+            cfg = client.scatter(job.config, broadcast=True)
+            dat = client.scatter(list(data), broadcast=True)
             n_w = max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
-            futs = {client.submit(run_batch, cfg, ti, runs, scen[ti], pure=False, retries=3): ti
+            futs = {client.submit(job.run_batch, cfg, ti, runs, dat[ti], pure=False, retries=3): ti
                     for ti, runs in batches(todo, n_w)}
             for fut in as_completed(futs):
                 for r, records in fut.result():
                     _done(futs[fut], r, records)
         elapsed = time.perf_counter() - t0
-    return finalise(config, out_dir, elapsed_s=elapsed, computed=written)
+    return written, elapsed
 
 
-def _remove_if_no_part(created: list[str], parts: str):
-    if os.path.isdir(parts) and any(n.endswith(".parquet") for n in os.listdir(parts)):
+def _remove_if_no_part(created: list[str], parts: str, ext: str = ".parquet"):
+    if os.path.isdir(parts) and any(n.endswith(ext) for n in os.listdir(parts)):
         return
     import shutil
 
@@ -633,16 +684,11 @@ def _remove_if_no_part(created: list[str], parts: str):
             os.unlink(p)
 
 
-def _valid_parts(config: CampaignConfig, parts: str) -> set[tuple[int, int]]:
-    """Runs whose part file is complete; temporary, empty or corrupt parts are removed.
-
-    A part is complete when it reads as Parquet with the columns of ``COLUMNS`` and one
-    row per strategy of the run. Anything else (a 0-byte file, a torn write from a
-    killed process, a stray file) is deleted with a warning, and its run recomputed.
-    """
-    import pyarrow.parquet as pq
-
-    want = {_part_name(config, ti, r): (ti, r) for ti, r in config.tasks()}
+def _valid_parts(job: PartsJob, parts: str) -> set[tuple[int, int]]:
+    """Tasks whose part file is complete (``job.part_ok``); temporary, empty or corrupt
+    parts are removed (a 0-byte file, a torn write from a killed process, a stray file),
+    with a warning, and their runs recomputed."""
+    want = {job.part_name(ti, r): (ti, r) for ti, r in job.tasks}
     ok = set()
     for name in sorted(os.listdir(parts)):
         path = os.path.join(parts, name)
@@ -652,16 +698,8 @@ def _valid_parts(config: CampaignConfig, parts: str) -> set[tuple[int, int]]:
         if name not in want:
             continue
         try:
-            t = pq.read_table(path)
-            ti, run = want[name]
-            keys = config.row_keys()
-            good = (t.num_rows == len(keys)
-                    and list(t.column_names) == list(COLUMNS)
-                    and list(zip(*(map(str, t.column(c).to_pylist()) for c in ("algorithm", "margin", "strategy"))))
-                    == keys
-                    and set(t.column("run").to_pylist()) == {run}
-                    and set(t.column("terrain").to_pylist()) == {config.terrains[ti].name})
-        except Exception:  # pyarrow raises ArrowInvalid, OSError on torn files
+            good = bool(job.part_ok(path, *want[name]))
+        except Exception:  # pyarrow raises ArrowInvalid, OSError on torn files; json ValueError
             good = False
         if good:
             ok.add(want[name])
@@ -670,6 +708,21 @@ def _valid_parts(config: CampaignConfig, parts: str) -> set[tuple[int, int]]:
                   file=sys.stderr)
             os.unlink(path)
     return ok
+
+
+def _part_ok(config: CampaignConfig, path: str, ti: int, run: int) -> bool:
+    """A Monte Carlo part is complete when it reads as Parquet with the columns of
+    ``COLUMNS`` and one row per strategy of the run."""
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(path)
+    keys = config.row_keys()
+    return (t.num_rows == len(keys)
+            and list(t.column_names) == list(COLUMNS)
+            and list(zip(*(map(str, t.column(c).to_pylist()) for c in ("algorithm", "margin", "strategy"))))
+            == keys
+            and set(t.column("run").to_pylist()) == {run}
+            and set(t.column("terrain").to_pylist()) == {config.terrains[ti].name})
 
 
 # --------------------------------------------------------------------------- statistics
