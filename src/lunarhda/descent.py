@@ -9,7 +9,7 @@ can still reach another site. ``simulate_descent`` flies that loop over a refere
 ``azimuth_rad`` (direction of travel, from +x towards +y): it starts at slant range
 ``slant_range_m`` from the nominal site at elevation ``flight_path_angle_rad`` (seen
 from the site) and ends ``final_height_m`` above the target, where the terminal
-vertical descent (not simulated) begins. Speed along the path falls linearly in time
+vertical descent (``Terminal``) begins. Speed along the path falls linearly in time
 (constant deceleration) from ``initial_speed_mps`` to ``final_speed_mps``. With the
 defaults (1000 m at 45 deg, 30 m/s to 2 m/s) the approach lasts 61 s from 707 m.
 
@@ -23,8 +23,11 @@ linear in time, so its peak is at one end: with time to go ``tau``, current offs
     |6 (p1 - p0) - 4 tau v0| <= a_max tau^2   and   |6 (p1 - p0) - 2 tau v0| <= a_max tau^2,
 
 two discs of radius ``a_max tau^2 / 6`` (from rest, the reach is ``a_max tau^2 / 6``).
-Fuel is not modelled apart from the acceleration bound (the budget is the lateral
-acceleration the vehicle can spare for diverts, ``max_accel_mps2``). A new target is
+The budget is the lateral acceleration the vehicle can spare for diverts
+(``max_accel_mps2``); beside it each divert is priced in lateral delta-v
+(``plan_delta_v``: ``integral |a| dt`` of the cubic, ``3 d / tau`` from rest to rest over
+``d`` in ``tau``), as the new plan's, and as its excess over keeping the old target, and
+as the propellant fraction ``1 - exp(-dv / (g0 isp_s))`` at the engine's ``isp_s``. A new target is
 taken only when it is better than the current one by ``hysteresis`` (P(safe), or cost
 for the thesis strategy), and never below ``commit_height_m``: the target is frozen
 there (frames stop being processed). Sites better by the margin but outside the
@@ -51,9 +54,13 @@ re-designation. The
 alternative strategy ``selection="cost"`` runs the thesis instead (fast smooth planes,
 hazard maps, the least integrated cost among eligible cells).
 
-**Touchdown** is judged on the reference DEM: the vehicle flies to where its navigation
-says the target is, so the true touchdown is the target minus the navigation position
-error at the end; the disc rule (``truth.touchdown_truth`` with a disk footprint of
+**Terminal phase** (``Terminal``), in its simplest honest form: from ``final_height_m``
+above the target (where the least-effort plan has brought the lateral rate to zero) the
+vehicle descends vertically at ``final_speed_mps``, holding the horizontal position its
+navigation gives for the target; nothing is re-designated or corrected below the commit
+height. **Touchdown** is judged on the reference DEM: the true touchdown is the target
+minus the navigation position error (bias plus that instant's jitter, drawn from the one
+``rng``); the disc rule (``truth.touchdown_truth`` with a disk footprint of
 the lander's size and the HDA tolerances) and the lander rule (``psafe`` on the
 reference, sigma 0, best orientation) both say whether it is safe. The single-shot
 baseline is the target chosen at the first frame, frozen: the same measurement, the
@@ -84,11 +91,14 @@ from .truth import lander_truth, touchdown_truth
 
 __all__ = ["Approach", "DivertModel", "NavigationError", "FlashLidar", "DescentConfig", "FrameLog",
            "Retarget", "Touchdown", "DescentResult", "simulate_descent", "reachable", "lateral_plan",
-           "judge_touchdown", "SELECTIONS", "FRAME_TARGET_MS"]
+           "judge_touchdown", "SELECTIONS", "FRAME_TARGET_MS", "Terminal", "plan_delta_v", "plan_peak_accel",
+           "STANDARD_GRAVITY_MPS2"]
 
 SELECTIONS = ("psafe", "cost")
 #: the real-time frame target of the fast pipeline (issue 5), ms
 FRAME_TARGET_MS = 10.0
+#: g0 of the rocket equation (the propellant fraction of a divert), m/s^2
+STANDARD_GRAVITY_MPS2 = 9.80665
 
 
 @dataclass(frozen=True)
@@ -199,6 +209,9 @@ class DivertModel:
     tie_margin : float
         Sites within this of the best score count as equally good; of those, the one
         nearest the current target is taken (least divert) (0.01).
+    isp_s : float, s
+        Specific impulse of the engine that flies the diverts, for their propellant
+        fraction (320 s, about a LOX/methane engine like Morpheus's).
     """
 
     max_accel_mps2: float = 0.3
@@ -206,6 +219,11 @@ class DivertModel:
     commit_height_m: float = 100.0
     min_p_safe: float = 0.5
     tie_margin: float = 0.01
+    isp_s: float = 320.0
+
+    def propellant_fraction(self, delta_v_mps: float) -> float:
+        """Fraction of the vehicle's mass burnt for ``delta_v_mps`` (rocket equation)."""
+        return float(-math.expm1(-float(delta_v_mps) / (STANDARD_GRAVITY_MPS2 * self.isp_s)))
 
     def __post_init__(self):
         positive("max_accel_mps2", self.max_accel_mps2)
@@ -213,6 +231,7 @@ class DivertModel:
         positive("commit_height_m", self.commit_height_m)
         in_range("min_p_safe", self.min_p_safe, 0.0, 1.0)
         non_negative("tie_margin", self.tie_margin)
+        positive("isp_s", self.isp_s)
 
 
 @dataclass(frozen=True)
@@ -431,7 +450,7 @@ class DescentConfig:
                          "start_height_m": a.start_height_m, "duration_s": a.duration_s},
             "divert": {"max_accel_mps2": d.max_accel_mps2, "hysteresis": d.hysteresis,
                        "commit_height_m": d.commit_height_m, "min_p_safe": d.min_p_safe, "tie_margin": d.tie_margin,
-                       "commit_time_s": self.commit_time_s},
+                       "isp_s": d.isp_s, "commit_time_s": self.commit_time_s},
             "navigation": {"position_sigma_m": n.position_sigma_m,
                            "attitude_sigma_mrad": 1e3 * n.attitude_sigma_rad,
                            "position_jitter_m": n.position_jitter_m,
@@ -483,7 +502,54 @@ def reachable(p1, p0, v0, tau_s: float, max_accel_mps2: float) -> np.ndarray:
     return (a0 <= lim) & (a1 <= lim)
 
 
+def _plan_accel_ends(p0, v0, p1, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Acceleration (m/s^2, (2,) each) of the least-effort cubic at its start and end."""
+    p0, v0, p1 = (np.asarray(v, dtype=float) for v in (p0, v0, p1))
+    d = 6.0 * (p1 - p0)
+    return (d - 4.0 * tau_s * v0) / tau_s ** 2, (2.0 * tau_s * v0 - d) / tau_s ** 2
+
+
+def plan_peak_accel(p0, v0, p1, tau_s: float) -> float:
+    """Peak lateral acceleration (m/s^2) of the least-effort cubic (at one of its ends)."""
+    if tau_s <= 0:
+        return 0.0
+    a0, a1 = _plan_accel_ends(p0, v0, p1, tau_s)
+    return float(max(np.hypot(*a0), np.hypot(*a1)))
+
+
+def plan_delta_v(p0, v0, p1, tau_s: float, until_s: float | None = None) -> float:
+    """Lateral delta-v (m/s), ``integral |a| dt``, of the least-effort cubic of
+    ``lateral_plan`` from its start to ``until_s`` (default: its end, ``tau_s``).
+
+    The acceleration is linear in time, ``a(s) = a0 + (a1 - a0) s``; its norm is
+    integrated with the composite Simpson rule on 512 intervals (exact to 1e-9 relative
+    unless the acceleration passes through zero, and then to 1e-6). From rest to rest over
+    a distance ``d`` the figure is ``3 d / tau_s``.
+
+    Examples
+    --------
+    >>> round(plan_delta_v((0, 0), (0, 0), (30, 0), 60.0), 9)
+    1.5
+    """
+    if tau_s <= 0:
+        return 0.0
+    end = 1.0 if until_s is None else float(np.clip(until_s / tau_s, 0.0, 1.0))
+    if end == 0.0:
+        return 0.0
+    a0, a1 = _plan_accel_ends(p0, v0, p1, tau_s)
+    s = np.linspace(0.0, end, 513)
+    mag = np.hypot(*(a0[:, None] + (a1 - a0)[:, None] * s[None, :]))
+    w = np.ones(513)
+    w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+    return float(tau_s * end / 512 / 3.0 * np.dot(w, mag))
+
+
 # --------------------------------------------------------------------------- results
+
+def _fields_record(obj) -> dict:
+    """A result dataclass's fields, JSON-ready (tuples as lists)."""
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in obj.__dict__.items()}
+
 
 @dataclass(frozen=True)
 class Retarget:
@@ -496,6 +562,13 @@ class Retarget:
     from_score: float
     to_score: float
     reason: str
+    #: lateral delta-v (m/s) of the new plan to the end of the approach, its excess over
+    #: keeping the old target from here, its peak acceleration (m/s^2, at most the
+    #: bound) and the propellant fraction of the excess (``DivertModel.isp_s``)
+    delta_v_mps: float = math.nan
+    extra_delta_v_mps: float = math.nan
+    peak_accel_mps2: float = math.nan
+    extra_propellant_fraction: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -537,7 +610,7 @@ class FrameLog:
     capture_ms: float
 
     def to_record(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+        return _fields_record(self)
 
 
 @dataclass(frozen=True)
@@ -564,9 +637,37 @@ class Touchdown:
         return bool(self.disc_safe and self.lander_safe)
 
     def to_record(self) -> dict:
-        rec = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+        rec = _fields_record(self)
         rec["safe"] = self.safe
         return rec
+
+
+@dataclass(frozen=True)
+class Terminal:
+    """The terminal phase below the end of the approach (module docstring).
+
+    ``duration_s``: ``final_height_m / final_speed_mps``; ``start_t_s`` / ``touchdown_t_s``:
+    its start (the end of the approach) and the touchdown, s since the first frame;
+    ``navigation_error_m``: the horizontal navigation error at touchdown (true touchdown =
+    target - this); ``lateral_delta_v_mps``: the lateral delta-v of the whole approach
+    (every plan over the time it was flown) and ``propellant_fraction`` its share of the
+    mass; ``max_divert_accel_mps2``: the largest peak acceleration of any plan, beside the
+    bound ``max_accel_mps2``.
+    """
+
+    start_height_m: float
+    rate_mps: float
+    duration_s: float
+    start_t_s: float
+    touchdown_t_s: float
+    navigation_error_m: tuple[float, float]
+    lateral_delta_v_mps: float
+    propellant_fraction: float
+    max_divert_accel_mps2: float
+    max_accel_mps2: float
+
+    def to_record(self) -> dict:
+        return _fields_record(self)
 
 
 @dataclass(frozen=True, eq=False)
@@ -599,6 +700,8 @@ class DescentResult:
     height_sigma_m : (rows, cols) float array
     safety_maps : tuple of (rows, cols) arrays or None
         The safety map (P(safe), or cost) after each frame (``keep_maps=True``).
+    terminal : Terminal or None
+        The terminal phase and the approach's lateral delta-v.
     """
 
     config: DescentConfig
@@ -617,6 +720,7 @@ class DescentResult:
     map: Dem = field(repr=False)
     height_sigma_m: np.ndarray = field(repr=False)
     safety_maps: tuple | None = field(default=None, repr=False)
+    terminal: Terminal | None = None
 
     @property
     def n_retargets(self) -> int:
@@ -639,6 +743,7 @@ class DescentResult:
             "n_retargets": self.n_retargets,
             "retargets": [dict(r.__dict__, from_xy_m=list(r.from_xy_m), to_xy_m=list(r.to_xy_m))
                           for r in self.retargets],
+            "terminal": None if self.terminal is None else self.terminal.to_record(),
             "unreachable_rejections": [dict(f.rejected, frame=f.index, height_m=f.height_m,
                                             n_cells=f.n_rejected) for f in self.frames if f.rejected],
             "touchdown": self.touchdown.to_record(),
@@ -919,9 +1024,21 @@ def simulate_descent(reference: Dem, config: DescentConfig | None = None, rng=No
         traj_true.append(est - dp)
         traj_est.append(est)
     dp_end, _ = nav_error()
+    # the terminal phase: vertical at the final rate above the target, the navigation
+    # error at touchdown displacing the touchdown point
+    t_term = ap.final_height_m / ap.final_speed_mps
+    for f in np.linspace(0.0, 1.0, 5)[1:]:
+        est = np.array([target[0], target[1], site_z + (1.0 - f) * ap.final_height_m])
+        traj_t.append(float(T + f * t_term))
+        traj_true.append(est - dp_end)
+        traj_est.append(est)
     td_xy = target - dp_end[:2]
     touchdown = judge_touchdown(reference, td_xy, target, cfg)
     ss_td = judge_touchdown(reference, single_shot - dp_end[:2], single_shot, cfg)
+    retargets, dv_total, peak = _price_diverts(cfg, site, frames, retargets, T)
+    terminal = Terminal(ap.final_height_m, ap.final_speed_mps, t_term, T, T + t_term,
+                        (float(dp_end[0]), float(dp_end[1])), dv_total, dv.propellant_fraction(dv_total),
+                        peak, dv.max_accel_mps2)
     return DescentResult(cfg, (float(site[0]), float(site[1])), tuple(frames), tuple(retargets),
                          (float(target[0]), float(target[1])), chosen_height,
                          float(np.hypot(*(target - site))), touchdown,
@@ -929,4 +1046,27 @@ def simulate_descent(reference: Dem, config: DescentConfig | None = None, rng=No
                          tuple(float(v) for v in pos_bias), tuple(float(v) for v in att_bias),
                          {"t_s": np.array(traj_t), "true_m": np.array(traj_true), "estimated_m": np.array(traj_est),
                           "site_z_m": site_z},
-                         acc.dem(reference.crs), sigma, tuple(maps) if keep_maps else None)
+                         acc.dem(reference.crs), sigma, tuple(maps) if keep_maps else None, terminal)
+
+
+def _price_diverts(cfg: DescentConfig, site, frames, retargets, T: float):
+    """Each retarget with its delta-v figures, the approach's lateral delta-v and the
+    largest peak acceleration of its plans, rebuilt from the frame log (the plan after a
+    retarget at frame k starts from that frame's offset and rate)."""
+    dv = cfg.divert
+    plan = (0.0, np.array(cfg.initial_offset_m), np.array(cfg.initial_rate_mps), np.zeros(2))
+    total, peak, out = 0.0, plan_peak_accel(plan[1], plan[2], plan[3], T), []
+    for r in retargets:
+        f = frames[r.frame]
+        t, e0, v0 = f.t_s, np.array(f.offset_m), np.array(f.offset_rate_mps)
+        total += plan_delta_v(plan[1], plan[2], plan[3], T - plan[0], t - plan[0])
+        new = (t, e0, v0, np.array(r.to_xy_m) - site)
+        dv_new = plan_delta_v(e0, v0, new[3], T - t)
+        extra = dv_new - plan_delta_v(e0, v0, plan[3], T - t)
+        pk = plan_peak_accel(e0, v0, new[3], T - t)
+        out.append(replace(r, delta_v_mps=dv_new, extra_delta_v_mps=extra, peak_accel_mps2=pk,
+                           extra_propellant_fraction=dv.propellant_fraction(max(extra, 0.0))))
+        peak = max(peak, pk)
+        plan = new
+    total += plan_delta_v(plan[1], plan[2], plan[3], T - plan[0])
+    return tuple(out), float(total), float(peak)
