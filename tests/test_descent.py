@@ -225,10 +225,11 @@ def test_cli_descent_on_a_dem_file(tmp_path, capsys):
 
 
 def test_campaign_independent_of_worker_count():
-    from lunarhda.descentcampaign import DescentCampaignConfig, run_descent_campaign
+    from lunarhda.descentcampaign import DescentCampaignConfig, Dispersion, run_descent_campaign
 
     base = small(frames=2, lidar=FlashLidar(pixels=32), map_size_m=12.0, cell_size_m=0.5, site_xy_m=None)
-    cfg = DescentCampaignConfig(("lunar-smooth",), runs=2, seed=4, descent=base)
+    cfg = DescentCampaignConfig(("lunar-smooth",), runs=2, seed=4, descent=base,
+                                dispersion=Dispersion(envelope_radius_m=2.0))
     a, sa = run_descent_campaign(cfg, workers=0)
     b, sb = run_descent_campaign(cfg, workers=2)
 
@@ -236,5 +237,5 @@ def test_campaign_independent_of_worker_count():
         return [{k: v for k, v in r.items() if not k.startswith("t_")} for r in rows]
 
     assert det(a) == det(b)
-    assert sa["all"]["multi_frame"] == sb["all"]["multi_frame"]
+    assert sa["all"]["truly_safe"] == sb["all"]["truly_safe"]
     assert a[0]["site_x_m"] != a[1]["site_x_m"]          # the runs are dispersed

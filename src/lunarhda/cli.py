@@ -1325,6 +1325,7 @@ def cmd_map(a) -> int:
 
 def _add_descent_parser(sub):
     from .descent import DescentConfig, SELECTIONS
+    from .descentcampaign import Dispersion
 
     D = DescentConfig()
     g = sub.add_parser("descent", help="simulated powered descent: multi-frame mapping, P(safe) and "
@@ -1332,7 +1333,8 @@ def _add_descent_parser(sub):
     g.add_argument("--terrain", action="append", metavar="NAME|DEM",
                    help="built-in terrain (steep, rough, lunar-steep, lunar-rough, lunar-smooth, rock-carpet, "
                         "...) or a DEM (GeoTIFF, .npy with --cell-size); repeatable with --runs")
-    g.add_argument("--all", action="store_true", help="the five built-in terrains (with --runs)")
+    g.add_argument("--all", action="store_true", help="with --runs: the thesis's five terrains and the margins "
+                                                       "work's carpets and rolling ground")
     g.add_argument("--cell-size", type=_num(float, 0), default=None, metavar="M", help="cell size of a .npy DEM, m")
     g.add_argument("--lander", default="thesis", metavar="PRESET|FILE",
                    help="lander preset (thesis, quadrotor) or .json/.yaml file (default %(default)s)")
@@ -1345,14 +1347,15 @@ def _add_descent_parser(sub):
                    help="re-designate by P(safe) or by the thesis's integrated cost (default %(default)s)")
     g.add_argument("--site", type=_floats("x,y"), default=None, metavar="x,y",
                    help="nominal site in the DEM's frame, m (default: its centre)")
-    g.add_argument("--map-size", type=_num(float, 0), default=D.map_size_m, metavar="M",
-                   help="side of the fused map, m (default %(default)s)")
+    g.add_argument("--map-size", type=_num(float, 0), default=None, metavar="M",
+                   help=f"side of the fused map, m (default {D.map_size_m:g}; a campaign sizes it to the envelope)")
     g.add_argument("--gsd", type=_num(float, 0), default=D.cell_size_m, metavar="M",
                    help="grid spacing of the fused map, m (default %(default)s)")
     g.add_argument("--pixels", type=_num(int, 2, lo_open=False, hi=2048, hi_open=False), default=D.lidar.pixels,
                    metavar="N", help="flash lidar pixels per side (default %(default)s)")
-    g.add_argument("--max-accel", type=_num(float, 0, hi=100), default=D.divert.max_accel_mps2, metavar="M/S2",
-                   help="lateral acceleration for diverts (default %(default)s)")
+    g.add_argument("--max-accel", type=_num(float, 0, hi=100), default=None, metavar="M/S2",
+                   help=f"lateral acceleration for diverts (default {D.divert.max_accel_mps2:g}; a campaign sets it "
+                        "from --envelope)")
     g.add_argument("--commit-height", type=_num(float, 0), default=D.divert.commit_height_m, metavar="M",
                    help="target frozen below this height above the site (default %(default)s)")
     g.add_argument("--nav-position-sigma", type=_num(float, 0, lo_open=False, hi=1e4),
@@ -1364,6 +1367,11 @@ def _add_descent_parser(sub):
                    help="campaign: N dispersed descents per terrain, multi-frame against single-shot")
     g.add_argument("--workers", type=_num(int, 0, lo_open=False), default=None,
                    help="campaign: Dask workers (default one per core; 0 = in this process)")
+    g.add_argument("--envelope", type=_num(float, 0, hi=1000), default=None, metavar="M",
+                   help=f"campaign: radius of the divert envelope at the first frame, which holds the terrain's "
+                        f"safe zone and sets the divert budget and the map (default {Dispersion().envelope_radius_m:g})")
+    g.add_argument("--resume", action="store_true",
+                   help="campaign: continue the one in --out (same parameters), computing only missing descents")
     g.add_argument("--seed", type=_num(int, 0, lo_open=False), default=0)
     g.add_argument("--out", required=True, help="output directory")
     g.add_argument("--no-figures", action="store_true")
@@ -1379,18 +1387,21 @@ def _descent_config(a):
 
     D = DescentConfig()
     frames = a.frames if a.frames is not None else (None if a.rate is not None else D.frames)
-    return DescentConfig(divert=replace(D.divert, max_accel_mps2=a.max_accel, commit_height_m=a.commit_height),
+    return DescentConfig(divert=replace(D.divert, commit_height_m=a.commit_height,
+                                        max_accel_mps2=D.divert.max_accel_mps2 if a.max_accel is None
+                                        else a.max_accel),
                          navigation=replace(D.navigation, position_sigma_m=a.nav_position_sigma,
                                             attitude_sigma_rad=math.radians(a.nav_attitude_sigma)),
                          lidar=replace(D.lidar, pixels=a.pixels), lander=a.lander, selection=a.selection,
-                         frames=frames, rate_hz=a.rate, map_size_m=a.map_size, cell_size_m=a.gsd,
+                         frames=frames, rate_hz=a.rate, cell_size_m=a.gsd,
+                         map_size_m=D.map_size_m if a.map_size is None else a.map_size,
                          site_xy_m=a.site)
 
 
 def cmd_descent(a) -> int:
-    from .io import OutputDir, write_json, write_text
+    from .io import OutputDir, write_json
     from .io.writers import nan_to_none
-    from .scenarios import ALL_SCENARIOS, SCENARIOS
+    from .scenarios import ALL_SCENARIOS
     from .viewer import VIEW_NAME, view_hook
 
     if a.all and a.terrain:
@@ -1398,45 +1409,50 @@ def cmd_descent(a) -> int:
     if a.runs is None:
         if a.all or not a.terrain or len(a.terrain) != 1:
             raise UsageError("give one --terrain NAME|DEM (or --runs N with --terrain ... / --all for a campaign)")
-        if a.workers is not None:
-            raise UsageError("--workers applies to a campaign (--runs N)")
-    elif a.site is not None:
-        raise UsageError("--site applies to one descent; a campaign disperses the site")
+        for opt, v in (("--workers", a.workers), ("--envelope", a.envelope), ("--resume", a.resume or None)):
+            if v is not None:
+                raise UsageError(f"{opt} applies to a campaign (--runs N)")
+    else:
+        for opt, v, why in (("--site", a.site, "a campaign places the site around the terrain's safe zone"),
+                            ("--map-size", a.map_size, "a campaign sizes the map to the divert envelope (--envelope)"),
+                            ("--max-accel", a.max_accel, "a campaign sets the divert budget from --envelope")):
+            if v is not None:
+                raise UsageError(f"{opt} applies to one descent; {why}")
     cfg = _descent_config(a)
     reporter = _Reporter(enabled=True)
     if a.runs is not None:
-        from .descentcampaign import (DescentCampaignConfig, campaign_record, report_lines,
+        from .descentcampaign import (CAMPAIGN_TERRAINS, DescentCampaignConfig, Dispersion, report_lines,
                                       run_descent_campaign)
 
-        terrains = SCENARIOS if a.all else tuple(a.terrain or ())
+        terrains = CAMPAIGN_TERRAINS if a.all else tuple(a.terrain or ())
         if not terrains:
             raise UsageError("give --terrain NAME (repeatable) or --all")
         for t in terrains:
             if t not in ALL_SCENARIOS:
                 raise ValueError(f"a descent campaign takes built-in terrains ({', '.join(ALL_SCENARIOS)}), got {t!r}")
-        ccfg = DescentCampaignConfig(tuple(terrains), runs=a.runs, seed=a.seed, descent=cfg)
-        OutputDir(a.out)
+        disp = Dispersion() if a.envelope is None else Dispersion(envelope_radius_m=a.envelope)
+        ccfg = DescentCampaignConfig(tuple(terrains), runs=a.runs, seed=a.seed, descent=cfg, dispersion=disp)
         t0 = time.perf_counter()
 
-        def work(progress):
-            return run_descent_campaign(ccfg, workers=a.workers, progress=progress)
+        def work():
+            return run_descent_campaign(ccfg, a.out, workers=a.workers, resume=a.resume, progress=True)
 
-        # in this process the kernels hold the main thread (a worker thread takes Ctrl-C);
-        # Dask's client waits interruptibly itself and reports each finished descent
-        rows, summary = (_interruptible(lambda: work(reporter), reporter) if a.workers == 0
-                         else work(lambda msg, _s=None: _err_line(msg)))
+        try:
+            # in this process the kernels hold the main thread (a worker thread takes Ctrl-C);
+            # Dask's client waits interruptibly itself
+            rows, summary = _interruptible(work) if a.workers == 0 else work()
+        except KeyboardInterrupt as exc:
+            parts = os.path.join(a.out, "parts")
+            kept = os.path.isdir(parts) and any(n.endswith(".json") for n in os.listdir(parts))
+            return _stopped(exc, f"; finished descents are kept in {parts}: rerun the same command with --resume"
+                            if kept else "")
         elapsed = time.perf_counter() - t0
-        table = report_lines(summary)
-        rec = nan_to_none({"campaign": campaign_record(ccfg), "elapsed_s": elapsed, "summary": summary})
-        with OutputDir(a.out, command="descent") as stage:
-            write_json(stage.file("summary.json"), rec)
-            write_json(stage.file("runs.json"), nan_to_none({"runs": rows}))
-            write_text(stage.file("report.md"), "# Descent campaign\n\n" + "\n".join(table) + "\n")
         if a.json:
-            _emit(json.dumps(rec, indent=2))
+            with open(os.path.join(a.out, "summary.json")) as fh:
+                _emit(fh.read().rstrip("\n"))
             return EXIT_OK
         _emit("\n".join([f"lunarhda descent: {len(terrains)} terrain(s) x {a.runs} runs in {elapsed:.1f} s "
-                         f"-> {os.path.abspath(a.out)}"] + table))
+                         f"-> {os.path.abspath(a.out)}"] + report_lines(summary)))
         return EXIT_OK
 
     from .io import read_dem
