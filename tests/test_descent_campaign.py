@@ -273,3 +273,15 @@ def test_cli_campaign_and_its_errors(tiny, tmp_path, capsys):
           "--resume applies to a campaign", work=work)
     check(["descent", "--terrain", "steep", "--runs", "1", "--envelope", "60", "--out", tmp_path / "x"], 1,
           "does not fit", work=work)
+
+
+def test_the_viewer_names_a_descent_campaign_finished_or_not(tiny, tmp_path):
+    from lunarhda.viewer import ViewerInputError, load_result
+
+    with pytest.raises(ViewerInputError, match="holds a descent campaign"):
+        load_result(tiny[0])
+    out = str(tmp_path / "k")
+    with pytest.raises(KeyboardInterrupt):
+        run_descent_campaign(TINY, out, workers=0, _stop_after=1)
+    with pytest.raises(ViewerInputError, match="holds a descent campaign"):
+        load_result(out)

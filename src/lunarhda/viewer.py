@@ -422,8 +422,16 @@ def load_result(result_dir: str) -> dict:
                                "designate, map, descent or montecarlo run")
     if os.path.exists(os.path.join(d, "regionmap.json")):
         return _map(d, _read_json(os.path.join(d, "regionmap.json")))
-    if os.path.exists(os.path.join(d, "campaign.json")):
-        return _montecarlo(d)
+    descent_campaign = os.path.exists(os.path.join(d, "runs.json")) and os.path.exists(os.path.join(d, "summary.json"))
+    if os.path.exists(os.path.join(d, "campaign.json")) and not descent_campaign:
+        # a descent campaign (its parts are .json) that has not finished shares the manifest's name
+        parts = os.path.join(d, "parts")
+        descent_campaign = os.path.isdir(parts) and any(n.endswith(".json") for n in os.listdir(parts))
+        if not descent_campaign:
+            return _montecarlo(d)
+    if descent_campaign:
+        raise ViewerInputError(f"{d} holds a descent campaign: a table of runs, no maps or sites to show; view one "
+                               "descent instead (lunarhda descent --terrain NAME --out DIR writes its view.html)")
     if os.path.exists(os.path.join(d, "result.json")):
         rec = _read_json(os.path.join(d, "result.json"))
         if "frames" in rec and "touchdown" in rec:
@@ -431,9 +439,6 @@ def load_result(result_dir: str) -> dict:
         names = rec.get("files") or sorted(os.listdir(d))
         _need(d, [n for n in names if n.endswith(".tif")], "designate")
         return _designate(d, rec, names)
-    if os.path.exists(os.path.join(d, "runs.json")) and os.path.exists(os.path.join(d, "summary.json")):
-        raise ViewerInputError(f"{d} holds a descent campaign: a table of runs, no maps or sites to show; view one "
-                               "descent instead (lunarhda descent --terrain NAME --out DIR writes its view.html)")
     entries = sorted(os.listdir(d))
     raise ViewerInputError(f"{d} holds no lunarhda result (no result.json, regionmap.json or campaign.json; "
                            f"{len(entries)} entries); give the --out directory of a designate, map, descent or "
