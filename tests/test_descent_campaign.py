@@ -273,6 +273,11 @@ def test_cli_campaign_and_its_errors(tiny, tmp_path, capsys):
           "--resume applies to a campaign", work=work)
     check(["descent", "--terrain", "steep", "--runs", "1", "--envelope", "60", "--out", tmp_path / "x"], 1,
           "does not fit", work=work)
+    # one descent prints its delta-v and terminal phase
+    rc, so, err = _run(["descent", "--terrain", "steep", "--frames", "2", "--pixels", "32", "--map-size", "12",
+                        "--no-figures", "--out", tmp_path / "one"])
+    assert rc in (0, 3), err
+    assert "lateral delta-v" in so and "terminal descent 15 s at 2 m/s" in so
 
 
 def test_the_viewer_names_a_descent_campaign_finished_or_not(tiny, tmp_path):

@@ -1511,6 +1511,10 @@ def cmd_descent(a) -> int:
              f"disc rule {'safe' if td.disc_safe else 'UNSAFE'}, lander rule {'safe' if td.lander_safe else 'UNSAFE'}",
              f"single-shot (first frame) target ({res.single_shot_target_xy_m[0]:.2f}, "
              f"{res.single_shot_target_xy_m[1]:.2f}) m: touchdown {'safe' if ss.safe else 'UNSAFE'}",
+             f"lateral delta-v {res.terminal.lateral_delta_v_mps:.2f} m/s (propellant "
+             f"{100 * res.terminal.propellant_fraction:.2f} % at {cfg.divert.isp_s:g} s), peak divert acceleration "
+             f"{res.terminal.max_divert_accel_mps2:.3g} of {cfg.divert.max_accel_mps2:g} m/s^2; terminal descent "
+             f"{res.terminal.duration_s:.0f} s at {res.terminal.rate_mps:g} m/s",
              f"frame time median {ft['median_processing_ms']:.0f} ms, max {ft['max_processing_ms']:.0f} ms against a "
              + (f"{period:.0f} ms frame period" if period is not None else "single frame")
              + f" and the {ft['real_time_target_ms']:g} ms target"
