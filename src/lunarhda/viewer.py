@@ -502,8 +502,16 @@ def load_result(result_dir: str) -> dict:
         raise ViewerInputError(f"{d} is a file, not a result directory; give the --out directory of a {KINDS} run")
     if os.path.exists(os.path.join(d, "regionmap.json")):
         return _map(d, _read_json(os.path.join(d, "regionmap.json")))
-    if os.path.exists(os.path.join(d, "campaign.json")):
-        return _montecarlo(d)
+    descent_campaign = os.path.exists(os.path.join(d, "runs.json")) and os.path.exists(os.path.join(d, "summary.json"))
+    if os.path.exists(os.path.join(d, "campaign.json")) and not descent_campaign:
+        # a descent campaign (its parts are .json) that has not finished shares the manifest's name
+        parts = os.path.join(d, "parts")
+        descent_campaign = os.path.isdir(parts) and any(n.endswith(".json") for n in os.listdir(parts))
+        if not descent_campaign:
+            return _montecarlo(d)
+    if descent_campaign:
+        raise ViewerInputError(f"{d} holds a descent campaign: a table of runs, no maps or sites to show; view one "
+                               "descent instead (lunarhda descent --terrain NAME --out DIR writes its view.html)")
     if os.path.exists(os.path.join(d, "result.json")):
         rec = _read_json(os.path.join(d, "result.json"))
         if "frames" in rec and "touchdown" in rec:
@@ -511,9 +519,6 @@ def load_result(result_dir: str) -> dict:
         names = rec.get("files") or sorted(os.listdir(d))
         _need(d, [n for n in names if n.endswith(".tif")], "designate")
         return _designate(d, rec, names)
-    if os.path.exists(os.path.join(d, "runs.json")) and os.path.exists(os.path.join(d, "summary.json")):
-        raise ViewerInputError(f"{d} holds a descent campaign: a table of runs, no maps or sites to show; view one "
-                               "descent instead (lunarhda descent --terrain NAME --out DIR writes its view.html)")
     if os.path.exists(os.path.join(d, "summary.json")) and os.path.exists(os.path.join(d, "summary.md")):
         raise ViewerInputError(f"{d} holds a quadrotor experiment (lunarhda experiment): experiments cannot be "
                                "viewed (summary.md and its figures are the result); give the --out directory of "
