@@ -77,8 +77,9 @@ from .margins import MarginPolicy
 from .pipeline import HdaConfig
 from .core.threads import kernel_threads
 from .psafe import PsafeConfig, lander_safety
+from .registration import REGISTRATION_MODES, RegistrationConfig, height_image, register_dems
 from .sampling import SamplingModel
-from .sensors import Pose, TofCamera, capture
+from .sensors import R_BODY_CAMERA, Pose, TofCamera, capture
 from .terrain import Dem
 from .truth import lander_truth, touchdown_truth
 
@@ -330,6 +331,13 @@ class DescentConfig:
         Horizontal offset and offset rate of the vehicle from the nominal path at the
         first frame (a dispersed initial state, known to navigation; the first plan
         nulls it).
+    registration : {"auto", "none"}
+        ``"auto"``: each frame after the first is registered to the fused map before it
+        is fused (``lunarhda.registration``: shift, yaw, height offset and tilt on the
+        overlap), or keeps the navigation pose where the registration refuses
+        (``FrameLog.registration`` says why); ``"none"``: every frame is fused with the
+        navigation pose.
+    registration_config : RegistrationConfig
     """
 
     approach: Approach = Approach()
@@ -350,15 +358,18 @@ class DescentConfig:
     spread_in_sigma: bool = True
     initial_offset_m: tuple[float, float] = (0.0, 0.0)
     initial_rate_mps: tuple[float, float] = (0.0, 0.0)
+    registration: str = "auto"
+    registration_config: RegistrationConfig = RegistrationConfig()
 
     def __post_init__(self):
         for name, cls in (("approach", Approach), ("divert", DivertModel), ("navigation", NavigationError),
                           ("lidar", FlashLidar), ("hda", HdaConfig), ("psafe", PsafeConfig),
-                          ("sampling", SamplingModel)):
+                          ("sampling", SamplingModel), ("registration_config", RegistrationConfig)):
             if not isinstance(getattr(self, name), cls):
                 raise TypeError(f"{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
         object.__setattr__(self, "lander", get_lander(self.lander))
         one_of("selection", self.selection, SELECTIONS)
+        one_of("registration", self.registration, REGISTRATION_MODES)
         if self.hda.margin.active:
             raise ValueError("hda.margin must be 'none' for a descent (its fused map has no single-scan "
                              f"sampling geometry), got {self.hda.margin.mode!r}")
@@ -448,6 +459,7 @@ class DescentConfig:
                       "orientation_rule": self.psafe.orientation_rule},
             "spread_in_sigma": self.spread_in_sigma, "relief_slope": self.sampling.relief_slope,
             "initial_offset_m": list(self.initial_offset_m), "initial_rate_mps": list(self.initial_rate_mps),
+            "registration": self.registration,
         }
 
 
@@ -509,8 +521,23 @@ class FrameLog:
     origin). ``rejected`` lists the best site outside the envelope that beat the
     chosen one by the margin (``{"x_m", "y_m", "score", "distance_m"}``), if any, and
     ``n_rejected`` how many cells did. Times in ms: ``processing_ms`` is the HDA's share
-    (mapping with the estimated pose, fusion, sigma, safety map, re-designation);
-    ``capture_ms`` the simulation's ray trace.
+    (mapping with the estimated pose, registration, fusion, sigma, safety map,
+    re-designation); ``capture_ms`` the simulation's ray trace.
+
+    Registration (``DescentConfig.registration``): ``registration`` is ``"registered"``,
+    ``"off"``, ``"reference frame"`` (the first frame: the map is anchored to it) or
+    ``"refused: <why>"`` (the navigation pose kept); ``correction_m`` / ``correction_rad``
+    the applied shift ``(sx, sy, dz)`` and rotation (small angles about x, y, z);
+    ``registration_detail`` the fit's record (``Registration.to_record``). From the
+    simulation's truth, over the frame's returns: ``misregistration_m`` (mean) and
+    ``misregistration_rms_m`` (3-D RMS) of where the navigation pose put them against
+    where the first frame's pose would have (the map's own frame), before the correction;
+    ``residual_m`` / ``residual_rms_m`` the same after it (what the registration could
+    not remove); ``attitude_error_rad`` the attitude error relative to the first frame's
+    and ``residual_attitude_rad`` after the correction's rotation; ``position_error_m``
+    the mean error of the fused returns against the truth itself (the map's anchor error
+    included). ``disagreement_m`` is the median, over the mapped nodes, of the frames'
+    disagreement (``DescentConfig.spread_in_sigma``; NaN when off).
     """
 
     index: int
@@ -535,6 +562,18 @@ class FrameLog:
     processing_ms: float
     stage_ms: dict
     capture_ms: float
+    registration: str = "off"
+    correction_m: tuple = (0.0, 0.0, 0.0)
+    correction_rad: tuple = (0.0, 0.0, 0.0)
+    misregistration_m: tuple = (math.nan, math.nan, math.nan)
+    misregistration_rms_m: float = math.nan
+    residual_m: tuple = (math.nan, math.nan, math.nan)
+    residual_rms_m: float = math.nan
+    attitude_error_rad: tuple = (math.nan, math.nan, math.nan)
+    residual_attitude_rad: tuple = (math.nan, math.nan, math.nan)
+    position_error_m: tuple = (math.nan, math.nan, math.nan)
+    disagreement_m: float = math.nan
+    registration_detail: dict | None = None
 
     def to_record(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
@@ -684,6 +723,27 @@ def _perturb(rpy, err) -> tuple[float, float, float]:
     return tuple(float(a + b) for a, b in zip(rpy, err))
 
 
+def _small_angles(R: np.ndarray) -> tuple[float, float, float]:
+    """Rotation vector (rad) of a near-identity rotation matrix (its skew part)."""
+    return (float(0.5 * (R[2, 1] - R[1, 2])), float(0.5 * (R[0, 2] - R[2, 0])), float(0.5 * (R[1, 0] - R[0, 1])))
+
+
+def _registration_truth(mapped, fused, in_map, true_pts, R_rel, reg):
+    """FrameLog's truth fields: misregistration (mean, RMS) before and after the
+    correction against the map's own frame, the relative attitude error before and after,
+    the fused returns' mean error against the truth."""
+    if mapped.shape[0] == 0:
+        nan3 = (math.nan,) * 3
+        return nan3, math.nan, nan3, math.nan, nan3, nan3, nan3
+    before, after = mapped - in_map, fused - in_map
+    att = _small_angles(R_rel)
+    rot = reg.correction_rad if reg is not None else (0.0, 0.0, 0.0)
+    return (tuple(float(v) for v in before.mean(axis=0)), float(np.sqrt(np.mean(np.sum(before ** 2, axis=1)))),
+            tuple(float(v) for v in after.mean(axis=0)), float(np.sqrt(np.mean(np.sum(after ** 2, axis=1)))),
+            att, tuple(float(a + b) for a, b in zip(att, rot)),
+            tuple(float(v) for v in (fused - true_pts).mean(axis=0)))
+
+
 class _Selector:
     """Scores of the current map for one selection rule (psafe or cost)."""
 
@@ -804,6 +864,7 @@ def simulate_descent(reference: Dem, config: DescentConfig | None = None, rng=No
     times = cfg.frame_times_s()
     sigma = np.full((n, n), np.inf)
     frame_m2 = np.zeros((n, n))
+    anchor = None           # the first frame's true and estimated pose: the map's own frame
     for k, t in enumerate(times):
         t = float(t)
         tau = T - t
@@ -828,6 +889,12 @@ def simulate_descent(reference: Dem, config: DescentConfig | None = None, rng=No
         t1 = time.perf_counter()
         ok_pts = fr.valid
         pts = fr.points_world[ok_pts]
+        reg = None
+        if cfg.registration == "auto" and acc.n_frames > 0 and pts.shape[0]:
+            moving = Dem(height_image(pts, origin, (n, n), cfg.cell_size_m), cfg.cell_size_m, origin)
+            reg = register_dems(moving, acc.dem(), cfg.registration_config)
+            pts = reg.apply(pts)
+        t_reg = time.perf_counter()
         E0, W0 = acc.E.copy(), acc.W.copy()
         used = acc.add(pts, noise=fr.noise()) if pts.shape[0] else 0
         if cfg.spread_in_sigma:
@@ -896,14 +963,35 @@ def simulate_descent(reference: Dem, config: DescentConfig | None = None, rng=No
             status = "no_safe_site"
         stage_ms = {"map_and_fuse": 1e3 * (t2 - t1), "sigma": 1e3 * (t3 - t2), **stage,
                     "designate": 1e3 * (t5 - t4)}
+        if cfg.registration == "auto":
+            stage_ms["register"] = 1e3 * (t_reg - t1)
         proc = 1e3 * (t5 - t1)
+        # ---- the simulation's truth of this frame's registration (not timed)
+        R_err = Pose(tuple(est), cmd).rotation @ Pose(tuple(true), _perturb(cmd, da)).rotation.T
+        p_true = true + fr.points_camera[ok_pts] @ (Pose(tuple(true), _perturb(cmd, da)).rotation
+                                                    @ R_BODY_CAMERA).T
+        if anchor is None:
+            anchor = (true.copy(), est.copy(), R_err)
+        a_true, a_est, a_R = anchor
+        in_map = a_est + (p_true - a_true) @ a_R.T          # where the first frame's pose puts them
+        if cfg.spread_in_sigma and acc.n_frames:
+            known = acc.W > 0
+            disagree = float(np.median(np.sqrt(spread[known]))) if known.any() else math.nan
+        else:
+            disagree = math.nan
+        truth = _registration_truth(fr.points_world[ok_pts], pts, in_map, p_true, R_err @ a_R.T, reg)
+        reg_status = ("off" if cfg.registration == "none" else "reference frame" if k == 0 else
+                      "no returns" if reg is None else reg.reason if reg.applied else f"refused: {reg.reason}")
         frames.append(FrameLog(k, t, float(ap.nominal(t)[1]), rng_m, math.degrees(fov), reach,
                                (float(est[0]), float(est[1])), (float(e0[0]), float(e0[1])),
                                (float(v0[0]), float(v0[1])), (float(target[0]), float(target[1])),
                                target_score if cfg.selection == "psafe" else -target_score, p_t,
                                best_reach if cfg.selection == "psafe" else -best_reach, status, retarget,
                                rejected, n_rej, int(used), float(np.isfinite(dem.z_m).mean()), proc, stage_ms,
-                               1e3 * t_cap))
+                               1e3 * t_cap, reg_status,
+                               reg.correction_m if reg is not None else (0.0, 0.0, 0.0),
+                               reg.correction_rad if reg is not None else (0.0, 0.0, 0.0),
+                               *truth, disagree, reg.to_record() if reg is not None else None))
         if keep_maps:
             maps.append(np.array(p_map if p_map is not None else np.where(np.isfinite(score), -score, np.nan)))
         if k == 0:
