@@ -238,3 +238,32 @@ def test_registered_descent_is_deterministic(descents):
     for a, b in zip(again.frames, first.frames):
         assert (a.correction_m, a.correction_rad, a.registration) == (b.correction_m, b.correction_rad,
                                                                        b.registration)
+
+
+# --------------------------------------------------------------------------- command line
+
+def test_cli_descent_registration_option(tmp_path, capsys):
+    import json
+
+    from lunarhda.cli import main
+    from test_contract import check
+
+    dem = tmp_path / "boulders.npy"
+    np.save(dem, boulders(7, 120).z_m)
+    base = ["descent", "--terrain", str(dem), "--cell-size", "0.1", "--pixels", "64", "--map-size", "12",
+            "--frames", "3", "--nav-position-sigma", "0", "--nav-attitude-sigma", "0.03", "--no-figures"]
+    recs = {}
+    for mode in ("none", "auto"):
+        assert main(base + ["--registration", mode, "--out", str(tmp_path / mode)]) in (0, 3)
+        recs[mode] = json.loads((tmp_path / mode / "result.json").read_text())
+    text = capsys.readouterr().out
+    assert "registration off: every frame fused with the navigation pose" in text
+    assert "registration: 2 of 2 frames registered to the map" in text
+    assert recs["auto"]["parameters"]["registration"] == "auto"
+    assert [f["registration"] for f in recs["auto"]["frames"]] == ["reference frame", "registered", "registered"]
+    assert [f["registration"] for f in recs["none"]["frames"]] == ["off"] * 3
+    assert recs["auto"]["frames"][2]["disagreement_m"] < recs["none"]["frames"][2]["disagreement_m"]
+    # a bad choice: exit 2, one line naming the option and the choices, nothing written
+    work = tmp_path / "bad"
+    work.mkdir()
+    check(base + ["--registration", "icp", "--out", str(work / "out")], 2, "--registration", work=work)

@@ -1325,6 +1325,7 @@ def cmd_map(a) -> int:
 
 def _add_descent_parser(sub):
     from .descent import DescentConfig, SELECTIONS
+    from .registration import REGISTRATION_MODES
 
     D = DescentConfig()
     g = sub.add_parser("descent", help="simulated powered descent: multi-frame mapping, P(safe) and "
@@ -1343,6 +1344,9 @@ def _add_descent_parser(sub):
                    help="one frame every 1/HZ s instead")
     g.add_argument("--selection", choices=SELECTIONS, default=D.selection,
                    help="re-designate by P(safe) or by the thesis's integrated cost (default %(default)s)")
+    g.add_argument("--registration", choices=REGISTRATION_MODES, default=D.registration,
+                   help="register each frame to the fused map before fusing it (auto), or fuse every frame "
+                        "with the navigation pose (none) (default %(default)s)")
     g.add_argument("--site", type=_floats("x,y"), default=None, metavar="x,y",
                    help="nominal site in the DEM's frame, m (default: its centre)")
     g.add_argument("--map-size", type=_num(float, 0), default=D.map_size_m, metavar="M",
@@ -1384,7 +1388,7 @@ def _descent_config(a):
                                             attitude_sigma_rad=math.radians(a.nav_attitude_sigma)),
                          lidar=replace(D.lidar, pixels=a.pixels), lander=a.lander, selection=a.selection,
                          frames=frames, rate_hz=a.rate, map_size_m=a.map_size, cell_size_m=a.gsd,
-                         site_xy_m=a.site)
+                         site_xy_m=a.site, registration=a.registration)
 
 
 def cmd_descent(a) -> int:
@@ -1495,6 +1499,7 @@ def cmd_descent(a) -> int:
              f"disc rule {'safe' if td.disc_safe else 'UNSAFE'}, lander rule {'safe' if td.lander_safe else 'UNSAFE'}",
              f"single-shot (first frame) target ({res.single_shot_target_xy_m[0]:.2f}, "
              f"{res.single_shot_target_xy_m[1]:.2f}) m: touchdown {'safe' if ss.safe else 'UNSAFE'}",
+             _registration_line(res),
              f"frame time median {ft['median_processing_ms']:.0f} ms, max {ft['max_processing_ms']:.0f} ms against a "
              + (f"{period:.0f} ms frame period" if period is not None else "single frame")
              + f" and the {ft['real_time_target_ms']:g} ms target"
@@ -1502,6 +1507,26 @@ def cmd_descent(a) -> int:
              f"wrote {len(rec['files'])} files to {os.path.abspath(a.out)}"]
     _emit("\n".join(lines))
     return code
+
+
+def _registration_line(res) -> str:
+    """The summary's registration line: frames registered or refused, misregistration before/after."""
+    import numpy as np
+
+    later = res.frames[1:]
+    if res.config.registration == "none":
+        return "registration off: every frame fused with the navigation pose"
+    if not later:
+        return "registration: one frame, nothing to register"
+    done = [f for f in later if f.registration == "registered"]
+    refused = [f.registration for f in later if f.registration != "registered"]
+    line = f"registration: {len(done)} of {len(later)} frames registered to the map"
+    if done:
+        line += (f", misregistration RMS median {np.median([f.misregistration_rms_m for f in done]):.3f} m -> "
+                 f"{np.median([f.residual_rms_m for f in done]):.3f} m (truth)")
+    if refused:
+        line += f"; {len(refused)} kept the navigation pose ({refused[0]})"
+    return line
 
 
 # ---------------------------------------------------------------- lunarhda view (issue 24)
