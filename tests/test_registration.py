@@ -94,17 +94,23 @@ def test_shift_and_offset_agree_with_the_exhaustive_search(shift, dz):
     assert bz == pytest.approx(dz, abs=0.01) and reg.dz_m == pytest.approx(dz, abs=0.01)
 
 
-def test_flat_and_uniformly_sloping_ground_refused():
+def test_flat_and_uniformly_sloping_ground_refused_horizontally():
     x = S_REF * np.arange(N_REF)
     X, Y = np.meshgrid(x, x)
     for z in (np.full(X.shape, 5.0), 5.0 + 0.1 * X + 0.05 * Y):
-        moving, fixed, mapped, true = two_scans(3, (0.3, 0.2), 0.0, 0.1, (0.0, 0.0), terrain=Dem(z, S_REF))
+        moving, fixed, mapped, true = two_scans(3, (0.3, 0.2), 0.0, 0.1, (1e-3, 0.0), terrain=Dem(z, S_REF))
         reg = register_dems(moving, fixed)
-        assert not reg.applied
-        assert reg.reason.startswith("featureless"), reg.reason
+        assert not reg.horizontal
+        assert reg.reason.startswith("height only: featureless"), reg.reason
         assert reg.texture_ratio < RegistrationConfig().min_texture_ratio
-        assert reg.apply(mapped) is mapped                   # the navigation pose kept
-        assert reg.correction_m == (0.0, 0.0, 0.0) and reg.correction_rad == (0.0, 0.0, 0.0)
+        # no shift, no yaw: the navigation's place kept; the points move only vertically
+        assert reg.shift_m == (0.0, 0.0) and reg.yaw_rad == 0.0
+        back = reg.apply(mapped)
+        assert np.array_equal(back[:, :2], mapped[:, :2])
+        # the height offset and tilt, which flat ground does show, are corrected
+        if np.ptp(z) == 0:
+            assert reg.dz_m == pytest.approx(0.1, abs=0.005) and reg.tilt == pytest.approx((1e-3, 0.0), abs=2e-4)
+            assert np.abs(back[:, 2] - true[:, 2]).mean() < 0.02
 
 
 def test_small_overlap_refused():
@@ -220,15 +226,17 @@ def test_registered_descent_logs_the_correction_in_the_record(descents):
     assert "register" in f["stage_ms"]
 
 
-def test_flat_ground_descent_refuses_and_equals_no_registration():
+def test_flat_ground_descent_keeps_the_navigation_place():
     x = S_REF * np.arange(N_REF)
     X, Y = np.meshgrid(x, x)
     flat = Dem(5.0 + 0.0 * X, S_REF)
     a = simulate_descent(flat, small(navigation=ATTITUDE, registration="auto", frames=3), 12)
-    b = simulate_descent(flat, small(navigation=ATTITUDE, registration="none", frames=3), 12)
-    assert all(f.registration.startswith("refused: featureless") for f in a.frames[1:])
-    assert all(f.correction_m == (0.0, 0.0, 0.0) for f in a.frames)
-    assert np.array_equal(a.map.z_m, b.map.z_m, equal_nan=True)
+    assert all(f.registration.startswith("height only: featureless") for f in a.frames[1:])
+    assert all(f.correction_m[:2] == (0.0, 0.0) and f.correction_rad[2] == 0.0 for f in a.frames)
+    # horizontally as misregistered as navigation left it; vertically corrected
+    for f in a.frames[1:]:
+        assert f.residual_m[:2] == pytest.approx(f.misregistration_m[:2], abs=1e-12)
+        assert abs(f.residual_m[2]) < 0.25 * abs(f.misregistration_m[2])
 
 
 def test_registered_descent_is_deterministic(descents):

@@ -77,7 +77,7 @@ def test_cli_streams_every_frame_in_order_in_one_read(kinect_bag, tmp_path, coun
     assert [f["points"] for f in st["frames"]] == [int(np.isfinite(f).all(axis=1).sum()) for f in frames]
     for f in st["frames"]:
         t = f["timings_ms"]
-        assert set(t) == {"read", "level", "fuse", "hda", "total"} and all(v >= 0 for v in t.values())
+        assert set(t) == {"read", "level", "register", "fuse", "hda", "total"} and all(v >= 0 for v in t.values())
         assert t["total"] >= t["hda"]
     last = st["frames"][-1]
     assert last["status"] == rec["status"]

@@ -1525,7 +1525,7 @@ def _registration_line(res) -> str:
         line += (f", misregistration RMS median {np.median([f.misregistration_rms_m for f in done]):.3f} m -> "
                  f"{np.median([f.residual_rms_m for f in done]):.3f} m (truth)")
     if refused:
-        line += f"; {len(refused)} kept the navigation pose ({refused[0]})"
+        line += f"; {len(refused)} kept the navigation position ({refused[0]})"
     return line
 
 

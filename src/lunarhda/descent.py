@@ -525,9 +525,11 @@ class FrameLog:
     re-designation); ``capture_ms`` the simulation's ray trace.
 
     Registration (``DescentConfig.registration``): ``registration`` is ``"registered"``,
-    ``"off"``, ``"reference frame"`` (the first frame: the map is anchored to it) or
-    ``"refused: <why>"`` (the navigation pose kept); ``correction_m`` / ``correction_rad``
-    the applied shift ``(sx, sy, dz)`` and rotation (small angles about x, y, z);
+    ``"off"``, ``"reference frame"`` (the first frame: the map is anchored to it),
+    ``"height only: <why>"`` (the horizontal part refused, featureless ground: the
+    navigation position and yaw kept, the height offset and tilt corrected) or
+    ``"refused: <why>"`` (too little overlap: the navigation pose kept);
+    ``correction_m`` / ``correction_rad`` the applied shift ``(sx, sy, dz)`` and rotation (small angles about x, y, z);
     ``registration_detail`` the fit's record (``Registration.to_record``). From the
     simulation's truth, over the frame's returns: ``misregistration_m`` (mean) and
     ``misregistration_rms_m`` (3-D RMS) of where the navigation pose put them against

@@ -23,14 +23,17 @@ was the alternative: it needs a whole, hole-free window and gives the shift only
 (heights and tilt by a second fit); the least-squares form takes partial overlap and
 holes as they are and gives all six parameters and their information in one solve.
 
-**Refusal** (``Registration.applied`` False, ``reason`` says why; the frame is then
-fused with the navigation pose): too few overlapping nodes (``min_overlap_nodes``) or
-too small a share of the frame (``min_overlap_fraction``); *featureless* ground: the
-terrain's slope in the weakest horizontal direction, after the height offset and tilt
-are projected out (the Schur complement of the normal matrix, per weight), below
-``min_texture_ratio`` times the slope that the residual noise alone would give through
-the same smoothing and gradient (flat ground, or a uniform slope, whose shift along the
-gradient is a height offset); no convergence; a shift beyond ``max_shift_m``.
+**Refusal.** Too few overlapping nodes (``min_overlap_nodes``) or too small a share of
+the frame (``min_overlap_fraction``): nothing is applied (``Registration.applied``
+False), the frame keeps its navigation pose. The *horizontal* part is refused on
+featureless ground: the terrain's slope in the weakest horizontal direction, after the
+height offset and tilt are projected out (the Schur complement of the normal matrix, per
+weight), below ``min_texture_ratio`` times the slope that the residual noise alone would
+give through the same smoothing and gradient (flat ground, or a uniform slope, whose
+shift along the gradient is a height offset); also without convergence or for a shift
+beyond ``max_shift_m``. The frame then keeps its navigation position and yaw, and only
+the height offset and tilt, which flat ground does determine, are fitted and applied
+(``horizontal`` False, ``reason`` ``"height only: <why>"``).
 
 Everything here is deterministic (no random draw). ``register_exhaustive`` is the slow,
 obviously correct reference for the shift and height offset (a brute-force search over a
@@ -135,6 +138,9 @@ class Registration:
     shift_sigma_m : float
         The shift's predicted 1-sigma (largest axis) if the residuals were independent.
     iterations : int
+    horizontal : bool
+        Whether the horizontal part (shift, yaw) was estimated; False: ``reason`` says
+        why it was refused, and only the height offset and tilt are applied.
     """
 
     applied: bool
@@ -150,6 +156,7 @@ class Registration:
     texture_ratio: float = math.nan
     shift_sigma_m: float = math.nan
     iterations: int = 0
+    horizontal: bool = True
 
     @property
     def correction_m(self) -> tuple[float, float, float]:
@@ -167,7 +174,8 @@ class Registration:
         return (float(self.tilt[1]), float(-self.tilt[0]), float(self.yaw_rad))
 
     def apply(self, points: np.ndarray) -> np.ndarray:
-        """The corrected copy of ``(N, 3)`` points (m); the points themselves when refused."""
+        """The corrected copy of ``(N, 3)`` points (m); the points themselves when refused
+        (heights only when ``horizontal`` is False)."""
         if not self.applied:
             return points
         p = np.array(points, dtype=float)
@@ -175,8 +183,9 @@ class Registration:
         dx, dy = p[:, 0] - cx, p[:, 1] - cy
         c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         p[:, 2] += self.dz_m + self.tilt[0] * dx + self.tilt[1] * dy
-        p[:, 0] = cx + c * dx - s * dy + self.shift_m[0]
-        p[:, 1] = cy + s * dx + c * dy + self.shift_m[1]
+        if self.horizontal:
+            p[:, 0] = cx + c * dx - s * dy + self.shift_m[0]
+            p[:, 1] = cy + s * dx + c * dy + self.shift_m[1]
         return p
 
     def to_record(self) -> dict:
@@ -348,14 +357,42 @@ def register_dems(moving: Dem, fixed: Dem, config: RegistrationConfig | None = N
     common = dict(shift_m=(sx, sy), dz_m=dz, tilt=(tx, ty), yaw_rad=yaw, center_m=(cx, cy), sigma_m=scale,
                   n_overlap=n_ok, overlap_fraction=n_ok / n_moving, texture_ratio=ratio, shift_sigma_m=shift_sigma,
                   iterations=iters)
+    why = None
     if ratio < cfg.min_texture_ratio:
-        return Registration(False, f"featureless: the terrain's weakest-direction slope is {ratio:.2g} x the "
-                                   f"noise's (need {cfg.min_texture_ratio:g})", **common)
-    if not converged:
-        return Registration(False, f"no convergence in {cfg.max_iterations} iterations", **common)
-    if math.hypot(sx, sy) > cfg.max_shift_m:
-        return Registration(False, f"shift ({sx:.3g}, {sy:.3g}) m beyond max_shift_m {cfg.max_shift_m:g}", **common)
-    return Registration(True, "registered", **common)
+        why = (f"featureless: the terrain's weakest-direction slope is {ratio:.2g} x the noise's "
+               f"(need {cfg.min_texture_ratio:g})")
+    elif not converged:
+        why = f"no convergence in {cfg.max_iterations} iterations"
+    elif math.hypot(sx, sy) > cfg.max_shift_m:
+        why = f"shift ({sx:.3g}, {sy:.3g}) m beyond max_shift_m {cfg.max_shift_m:g}"
+    if why is None:
+        return Registration(True, "registered", **common)
+    # the horizontal part refused: the height offset and tilt alone, at the navigation's place
+    dz, tx, ty, scale, n_ok = _height_fit(zf, gx_img, gy_img, x, y, z, (cx, cy), (ox, oy), s, cfg)
+    common.update(shift_m=(0.0, 0.0), dz_m=dz, tilt=(tx, ty), yaw_rad=0.0, sigma_m=scale, n_overlap=n_ok,
+                  overlap_fraction=n_ok / n_moving)
+    return Registration(True, f"height only: {why}", horizontal=False, **common)
+
+
+def _height_fit(zf, gx, gy, x, y, z, c, o, s, cfg):
+    """Tukey-weighted height offset and tilt of the frame against the map, no shift:
+    (dz, tx, ty, robust scale, nodes)."""
+    theta = np.zeros(6)
+    scale, n_ok = math.nan, 0
+    for it in range(cfg.max_iterations):
+        res = surface_residuals(zf, gx, gy, x, y, z, theta, c[0], c[1], o[0], o[1], s)
+        res = res[np.isfinite(res)]
+        if it == 0:                 # start from the median offset: Tukey's weights need a centred start
+            theta[2] = -float(np.median(res))
+            res = res - np.median(res)
+        scale = max(_robust_scale(res), 1e-6)
+        H, g, _, n_ok = surface_normal_equations(zf, gx, gy, x, y, z, theta, c[0], c[1], o[0], o[1], s, scale,
+                                                 True, cfg.tukey_c)
+        delta = -np.linalg.solve(H[2:5, 2:5] + 1e-12 * np.eye(3), g[2:5])
+        theta[2:5] += delta
+        if abs(delta[0]) < 1e-5 and abs(delta[1]) < 1e-7 and abs(delta[2]) < 1e-7:
+            break
+    return float(theta[2]), float(theta[3]), float(theta[4]), scale, int(n_ok)
 
 
 def _residuals_reference(zf, gx, gy, x, y, z, theta, cx, cy, ox, oy, s):

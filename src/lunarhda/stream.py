@@ -19,7 +19,14 @@ terrain frame, z up): a sensor without a pose is taken as static.
 Each frame is splatted with its noise model (``add(..., noise=...)``; by default the
 returns' own scatter, ``EmpiricalNoise``, as ``run_hda_points`` does), so the height
 sigma of the fused DEM is the fused mean's (``DemAccumulator.sampling``); a frame whose
-noise cannot be estimated makes it the pipeline's estimate from the fused DEM. The
+noise cannot be estimated makes it the pipeline's estimate from the fused DEM.
+
+With ``registration="auto"`` (the default, as in the descent) each frame after the first
+is registered to the fused map before it is fused (``lunarhda.registration``: shift, yaw,
+height offset and tilt on the overlap), so a drifting pose does not smear the map; where
+the registration refuses (too little overlap, featureless ground) the frame keeps its
+pose and ``StreamFrame.registration`` says why. ``"none"`` fuses every frame as placed.
+The
 unresolved-rock model plants its rocks among the returns of every frame, so the stream
 keeps their (x, y): 16 bytes a return (4.3 MB a full Kinect frame). With one frame the
 answer is ``run_hda_points`` on the same grid; frames fused give the regrid of all their
@@ -43,10 +50,12 @@ import numpy as np
 
 from ._validate import as_rng, one_of
 from .fusion import DemAccumulator
+from .registration import REGISTRATION_MODES, Registration, height_image, register_dems
 from .log import stage, warn_result
 from .pipeline import MIN_POINTS, HdaConfig, HdaResult, run_fused
 from .regrid import estimate_gsd
 from .sampling import EmpiricalNoise, relief_map
+from .terrain import Dem
 
 __all__ = ["FrameStream", "StreamFrame", "STREAM_LEVELS"]
 
@@ -70,7 +79,10 @@ class StreamFrame:
     result : HdaResult
         The fused DEM's maps, ``p_safe`` and designation.
     timings_ms : dict
-        ``level``, ``fuse``, ``hda`` and ``total`` (ms, wall time of this frame).
+        ``level``, ``register``, ``fuse``, ``hda`` and ``total`` (ms, wall time of this frame).
+    registration : Registration or None
+        The frame's correction to the fused map (None: the first frame, or
+        ``registration="none"``).
     """
 
     index: int
@@ -79,6 +91,7 @@ class StreamFrame:
     timestamp_ns: int | None
     result: HdaResult
     timings_ms: dict
+    registration: Registration | None = None
 
     @property
     def dem(self):
@@ -107,6 +120,7 @@ class StreamFrame:
         rec = {"index": self.index, "timestamp_ns": self.timestamp_ns, "points": self.n_points,
                "points_used": self.n_used, "known_fraction": float(known.mean()), "status": d.status,
                "target": None, "cost": None, "p_safe": None, "warnings": list(self.result.warnings),
+               "registration": None if self.registration is None else self.registration.to_record(),
                "timings_ms": {k: round(float(v), 3) for k, v in self.timings_ms.items()}}
         if d.ok:
             rec["target"] = {"x": float(d.x_m), "y": float(d.y_m), "z": float(d.z_m)}
@@ -134,14 +148,18 @@ class FrameStream:
         Margin around the first frame's bounding box, m (default grid only).
     rng : Generator, int or None
         Seeds every draw of the stream (levelling RANSAC, LMedS triples).
+    registration : {"auto", "none"}
+        Register each frame after the first to the fused map before fusing it (module
+        docstring).
     """
 
     def __init__(self, config: HdaConfig | None = None, *, level="estimate", origin_m=None, shape=None,
-                 pad_m=0.0, rng=None):
+                 pad_m=0.0, rng=None, registration="auto"):
         self.config = HdaConfig() if config is None else config
         if not isinstance(self.config, HdaConfig):
             raise TypeError(f"config must be an HdaConfig, got {type(self.config).__name__}")
         self.level = one_of("level", level, STREAM_LEVELS)
+        self.registration = one_of("registration", registration, REGISTRATION_MODES)
         if (origin_m is None) != (shape is None):
             raise ValueError("give origin_m and shape together (a fixed grid), or neither (the first frame's)")
         if not (np.isfinite(pad_m) and pad_m >= 0):
@@ -230,15 +248,22 @@ class FrameStream:
         if self.accumulator is None:
             self._make_grid(level)
         acc = self.accumulator
+        reg = None
+        if self.registration == "auto" and acc.n_frames > 0:
+            moving = Dem(height_image(level, acc.origin_m, acc.shape, acc.cell_size_m), acc.cell_size_m,
+                         acc.origin_m)
+            reg = register_dems(moving, acc.dem())
+            level = reg.apply(level)
+        t_reg = time.perf_counter()
         used, relief = self._fuse(acc, level, noise)
         t2 = time.perf_counter()
         res = run_fused(acc, self.config, self.rng, n_used=self.n_used, points_xy=self._keep_xy(level),
                         relief_slope_map=relief, progress=lambda m, sec: None, level=self.level_frame,
                         level_report=self.level_report)
         t3 = time.perf_counter()
-        timings = {"level": 1e3 * (t1 - t0), "fuse": 1e3 * (t2 - t1), "hda": 1e3 * (t3 - t2),
-                   "total": 1e3 * (t3 - t0)}
-        self.last = StreamFrame(index, int(pts.shape[0]), int(used), timestamp_ns, res, timings)
+        timings = {"level": 1e3 * (t1 - t0), "register": 1e3 * (t_reg - t1), "fuse": 1e3 * (t2 - t_reg),
+                   "hda": 1e3 * (t3 - t2), "total": 1e3 * (t3 - t0)}
+        self.last = StreamFrame(index, int(pts.shape[0]), int(used), timestamp_ns, res, timings, reg)
         return self.last
 
     def _fuse(self, acc: DemAccumulator, pts: np.ndarray, noise):
