@@ -275,3 +275,37 @@ def test_cli_descent_registration_option(tmp_path, capsys):
     work = tmp_path / "bad"
     work.mkdir()
     check(base + ["--registration", "icp", "--out", str(work / "out")], 2, "--registration", work=work)
+
+
+# --------------------------------------------------------------------------- the stream
+
+def test_stream_registers_a_drifted_frame():
+    import lunarhda as hda
+
+    rng = np.random.default_rng(8)
+    dem = boulders()
+    first = ground_points(dem, 3.0, 27.0, 60000, rng)
+    second_true = ground_points(dem, 6.0, 24.0, 40000, rng)
+    second = misplace(second_true, (15.0, 15.0), (0.3, -0.2), 0.0, 0.1, (0.0, 0.0))   # a drifting pose
+    cfg = hda.HdaConfig(gsd_m=CELL)
+    out = {}
+    for mode in ("none", "auto"):
+        fs = hda.FrameStream(cfg, level="none", origin_m=GRID["origin_m"], shape=GRID["shape"], rng=0,
+                             registration=mode)
+        a = fs.add(first)
+        b = fs.add(second)
+        out[mode] = (a, b, fs)
+    a, b, fs = out["auto"]
+    assert a.registration is None and b.registration.applied and b.registration.horizontal
+    assert b.registration.shift_m == pytest.approx((0.3, -0.2), abs=0.02)
+    assert b.to_record()["registration"]["reason"] == "registered" and "register" in b.timings_ms
+    assert out["none"][1].registration is None
+    # the fused map against the one the frames give where they truly are
+    ideal = hda.FrameStream(cfg, level="none", origin_m=GRID["origin_m"], shape=GRID["shape"], rng=0,
+                            registration="none")
+    ideal.add(first)
+    want = ideal.add(second_true).dem.z_m
+    err = {m: np.nanmedian(np.abs(out[m][1].dem.z_m - want)) for m in out}
+    assert err["auto"] < 0.2 * err["none"], err
+    with pytest.raises(ValueError, match="unknown registration"):
+        hda.FrameStream(cfg, registration="yes")
