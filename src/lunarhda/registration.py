@@ -76,7 +76,7 @@ class RegistrationConfig:
     Parameters
     ----------
     max_iterations : int
-        Gauss-Newton iterations per level (30).
+        Gauss-Newton iterations at the finest level (30; at most 10 at the coarser ones).
     min_overlap_nodes : int
         Fewest nodes of the frame with the map under them (300).
     min_overlap_fraction : float
@@ -314,13 +314,13 @@ def register_dems(moving: Dem, fixed: Dem, config: RegistrationConfig | None = N
         last = li == len(cfg.smoothing_cells) - 1
         zm, zf = _smooth(zm_raw, sig), _smooth(zf_raw, sig)
         gx_img, gy_img = _gradients(zf, s)
-        step = 1 if last else max(1, int(round(sig / 2.0)))     # coarse levels: every step-th node
+        step = 1 if last else max(1, int(sig))      # coarse levels (smooth): every step-th node
         r_i, c_i = np.nonzero(np.isfinite(zm[::step, ::step]) & known_m[::step, ::step])
         r_i, c_i = step * r_i, step * c_i
         x, y, z = ox + s * c_i, oy + s * r_i, zm[r_i, c_i]
         x, y, z = (np.ascontiguousarray(a, dtype=float) for a in (x, y, z))
-        tol = (1e-3 if last else 1e-2) * s
-        for _ in range(cfg.max_iterations):
+        tol = (1e-3 if last else 2e-2) * s
+        for _ in range(cfg.max_iterations if last else min(cfg.max_iterations, 10)):
             iters += 1
             res = surface_residuals(zf, gx_img, gy_img, x, y, z, theta, cx, cy, ox, oy, s)
             res = res[np.isfinite(res)]
