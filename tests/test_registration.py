@@ -113,6 +113,18 @@ def test_flat_and_uniformly_sloping_ground_refused_horizontally():
             assert np.abs(back[:, 2] - true[:, 2]).mean() < 0.02
 
 
+def test_ridges_without_features_along_them_refused_horizontally():
+    # relief across x only: a shift along y is unobservable, so no horizontal correction
+    x = S_REF * np.arange(N_REF)
+    X, Y = np.meshgrid(x, x)
+    moving, fixed, mapped, true = two_scans(9, (0.3, 0.2), 0.0, 0.1, (0.0, 0.0),
+                                            terrain=Dem(5.0 + 0.3 * np.sin(1.3 * X), S_REF))
+    reg = register_dems(moving, fixed)
+    assert not reg.horizontal and reg.reason.startswith("height only: featureless"), reg.reason
+    assert reg.shift_m == (0.0, 0.0)
+    assert np.array_equal(reg.apply(mapped)[:, :2], mapped[:, :2])
+
+
 def test_small_overlap_refused():
     rng = np.random.default_rng(4)
     dem = boulders()

@@ -142,7 +142,9 @@ def test_fused_frames_are_the_regrid_of_all_their_points():
     pts = _terrain_points(rng)
     parts = np.array_split(pts[rng.permutation(pts.shape[0])], 3)
     origin, shape = grid_for_points(pts, 0.5)
-    fs = hda.FrameStream(hda.HdaConfig(gsd_m=0.5), level="none", origin_m=origin, shape=shape, rng=0)
+    # as placed (registration, the default, would move each frame by its fit to the map)
+    fs = hda.FrameStream(hda.HdaConfig(gsd_m=0.5), level="none", origin_m=origin, shape=shape, rng=0,
+                         registration="none")
     got = [fs.add(p) for p in parts]
     assert [g.index for g in got] == [0, 1, 2] and fs.n_frames == 3
     want = regrid(pts, 0.5, origin, shape).dem.z_m

@@ -30,8 +30,9 @@ featureless ground: the terrain's slope in the weakest horizontal direction, aft
 height offset and tilt are projected out (the Schur complement of the normal matrix, per
 weight), below ``min_texture_ratio`` times the slope that the residual noise alone would
 give through the same smoothing and gradient (flat ground, or a uniform slope, whose
-shift along the gradient is a height offset); also without convergence or for a shift
-beyond ``max_shift_m``. The frame then keeps its navigation position and yaw, and only
+shift along the gradient is a height offset); also when the trial shift runs off the
+overlap along a direction the terrain does not fix (ridges), without convergence, or for
+a shift beyond ``max_shift_m``. The frame then keeps its navigation position and yaw, and only
 the height offset and tilt, which flat ground does determine, are fitted and applied
 (``horizontal`` False, ``reason`` ``"height only: <why>"``).
 
@@ -310,26 +311,21 @@ def register_dems(moving: Dem, fixed: Dem, config: RegistrationConfig | None = N
     iters = 0
     info = None
     converged = False
+    wandered = None
     for li, sig in enumerate(cfg.smoothing_cells):
         last = li == len(cfg.smoothing_cells) - 1
-        zm, zf = _smooth(zm_raw, sig), _smooth(zf_raw, sig)
-        gx_img, gy_img = _gradients(zf, s)
         step = 1 if last else max(1, int(sig))      # coarse levels (smooth): every step-th node
-        r_i, c_i = np.nonzero(np.isfinite(zm[::step, ::step]) & known_m[::step, ::step])
-        r_i, c_i = step * r_i, step * c_i
-        x, y, z = ox + s * c_i, oy + s * r_i, zm[r_i, c_i]
-        x, y, z = (np.ascontiguousarray(a, dtype=float) for a in (x, y, z))
+        zf, gx_img, gy_img, x, y, z = _level(zm_raw, zf_raw, known_m, sig, step, s, (ox, oy))
         tol = (1e-3 if last else 2e-2) * s
         for _ in range(cfg.max_iterations if last else min(cfg.max_iterations, 10)):
             iters += 1
             res = surface_residuals(zf, gx_img, gy_img, x, y, z, theta, cx, cy, ox, oy, s)
             res = res[np.isfinite(res)]
             need = cfg.min_overlap_nodes if last else max(7, cfg.min_overlap_nodes // (step * step))
-            if res.size < need:
-                return Registration(False, f"overlap too small: {res.size} nodes overlap at the trial shift "
-                                           f"({theta[0]:.3g}, {theta[1]:.3g}) m (need {need})",
-                                    n_overlap=int(res.size), overlap_fraction=res.size * step * step / n_moving,
-                                    iterations=iters)
+            if res.size < need:         # the shift ran off along a direction the terrain does not fix
+                wandered = (f"featureless in some direction: the shift wandered to ({theta[0]:.3g}, "
+                            f"{theta[1]:.3g}) m, where {res.size * step * step} nodes overlap")
+                break
             scale = max(_robust_scale(res), 1e-6)
             H, g, wsum, n_ok = surface_normal_equations(zf, gx_img, gy_img, x, y, z, theta, cx, cy, ox, oy, s,
                                                         scale, last, cfg.tukey_c if last else cfg.huber_k)
@@ -344,6 +340,13 @@ def register_dems(moving: Dem, fixed: Dem, config: RegistrationConfig | None = N
             if math.hypot(delta[0], delta[1]) < tol and abs(delta[2]) < 0.1 * tol and abs(delta[5]) < 1e-6:
                 converged = last
                 break
+        if wandered is not None:
+            break
+    if wandered is not None:
+        zf, gx_img, gy_img, x, y, z = _level(zm_raw, zf_raw, known_m, cfg.smoothing_cells[-1], 1, s, (ox, oy))
+        dz, tx, ty, scale, n_ok = _height_fit(zf, gx_img, gy_img, x, y, z, (cx, cy), (ox, oy), s, cfg)
+        return Registration(True, f"height only: {wandered}", (0.0, 0.0), dz, (tx, ty), 0.0, (cx, cy), scale, n_ok,
+                            n_ok / n_moving, iterations=iters, horizontal=False)
     H, wsum, scale, n_ok = info
     # the shift's information with dz, tilt and yaw projected out (Schur complement)
     Hss, Hso, Hoo = H[:2, :2], H[:2, 2:], H[2:, 2:]
@@ -372,6 +375,17 @@ def register_dems(moving: Dem, fixed: Dem, config: RegistrationConfig | None = N
     common.update(shift_m=(0.0, 0.0), dz_m=dz, tilt=(tx, ty), yaw_rad=0.0, sigma_m=scale, n_overlap=n_ok,
                   overlap_fraction=n_ok / n_moving)
     return Registration(True, f"height only: {why}", horizontal=False, **common)
+
+
+def _level(zm_raw, zf_raw, known_m, sigma_cells, step, s, o):
+    """One pyramid level: the smoothed map and its slopes, and every ``step``-th known
+    node of the smoothed frame (x, y, z as contiguous float arrays)."""
+    zm, zf = _smooth(zm_raw, sigma_cells), _smooth(zf_raw, sigma_cells)
+    gx, gy = _gradients(zf, s)
+    r_i, c_i = np.nonzero(np.isfinite(zm[::step, ::step]) & known_m[::step, ::step])
+    r_i, c_i = step * r_i, step * c_i
+    x, y, z = (np.ascontiguousarray(a, dtype=float) for a in (o[0] + s * c_i, o[1] + s * r_i, zm[r_i, c_i]))
+    return zf, gx, gy, x, y, z
 
 
 def _height_fit(zf, gx, gy, x, y, z, c, o, s, cfg):
