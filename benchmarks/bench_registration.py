@@ -13,17 +13,17 @@ Medians over the descents, ratios auto / none.
 
     PYTHONPATH=src python benchmarks/bench_registration.py [--runs 3] [--frames 6] [--terrains lunar-rough,...]
 
-Measured (2 shared cores at a load average of about 12, numba cached; lunar-rough,
-lunar-steep and rough x 3 runs, 6 frames, seed 0; medians over the 9 descents,
-auto / none): the disagreement term at the last frame 0.067 -> 0.030 m (0.44), the fused
-sigma 0.082 -> 0.040 m (0.49), the frames' misregistration RMS 0.22 m -> 0.009 m after
-the correction (0.04); 39 of 45 frames registered, 6 height-only (featureless), none
-refused. The target's ground error grows, 0.22 -> 0.31 m (1.40): the registered map is
-anchored to the first frame's attitude error (about 1000 m x 0.35 mrad) while the
-touchdown flies on navigation alone, and an unregistered map is dominated by the late,
-short-range frames. Truly safe: 2 and 2 of 9. Registration took 124 ms of a 304 ms
-median frame at that load (24 Gauss-Newton iterations, 18 ms, on the 65 x 65-node test
-pair of tests/test_registration.py).
+Measured (2 shared cores, numba cached; lunar-rough, lunar-steep and rough x 3 runs,
+6 frames, seed 0; medians over the 9 descents, auto / none): the disagreement term at
+the last frame 0.067 -> 0.030 m (0.44), the fused sigma 0.082 -> 0.040 m (0.49), the
+frames' misregistration RMS 0.22 m -> 0.009 m after the correction (0.04); 39 of 45
+frames registered, 6 height-only (featureless), none refused. The target's ground error
+grows, 0.22 -> 0.31 m (1.40): the registered map is anchored to the first frame's
+attitude error (about 1000 m x 0.35 mrad) while the touchdown flies on navigation alone,
+and an unregistered map is dominated by the late, short-range frames. Truly safe: 2 and
+2 of 9. Frame time (load average about 2-3): registration 22.7 ms of a 75 ms median
+frame with it, against 319 ms without (0.24: P(safe) is slower on the blurred,
+higher-sigma map).
 """
 from __future__ import annotations
 
