@@ -21,6 +21,12 @@ pytestmark = pytest.mark.serial
 
 EXE = os.path.join(os.path.dirname(sys.executable), "lunarhda")
 
+# a suite started in the background by a non-interactive shell (``cmd &``, ``nohup``) inherits
+# SIGINT ignored, and so would every command it starts (an ignored signal stays ignored across
+# exec): catch it here, so that the commands start with the default that a terminal gives them
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 
 def _wait_for_line(proc, needle: str, timeout: float = 120.0) -> str:
     t0 = time.monotonic()

@@ -77,7 +77,7 @@ def test_cli_streams_every_frame_in_order_in_one_read(kinect_bag, tmp_path, coun
     assert [f["points"] for f in st["frames"]] == [int(np.isfinite(f).all(axis=1).sum()) for f in frames]
     for f in st["frames"]:
         t = f["timings_ms"]
-        assert set(t) == {"read", "level", "fuse", "hda", "total"} and all(v >= 0 for v in t.values())
+        assert set(t) == {"read", "level", "register", "fuse", "hda", "total"} and all(v >= 0 for v in t.values())
         assert t["total"] >= t["hda"]
     last = st["frames"][-1]
     assert last["status"] == rec["status"]
@@ -142,7 +142,9 @@ def test_fused_frames_are_the_regrid_of_all_their_points():
     pts = _terrain_points(rng)
     parts = np.array_split(pts[rng.permutation(pts.shape[0])], 3)
     origin, shape = grid_for_points(pts, 0.5)
-    fs = hda.FrameStream(hda.HdaConfig(gsd_m=0.5), level="none", origin_m=origin, shape=shape, rng=0)
+    # as placed (registration, the default, would move each frame by its fit to the map)
+    fs = hda.FrameStream(hda.HdaConfig(gsd_m=0.5), level="none", origin_m=origin, shape=shape, rng=0,
+                         registration="none")
     got = [fs.add(p) for p in parts]
     assert [g.number for g in got] == [1, 2, 3] and fs.n_frames == 3
     want = regrid(pts, 0.5, origin, shape).dem.z_m

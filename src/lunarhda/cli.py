@@ -1415,6 +1415,7 @@ def cmd_map(a) -> int:
 def _add_descent_parser(sub):
     from .descent import DescentConfig, SELECTIONS
     from .descentcampaign import Dispersion
+    from .registration import REGISTRATION_MODES
 
     D = DescentConfig()
     g = sub.add_parser("descent", help="simulated powered descent: multi-frame mapping, P(safe) and "
@@ -1434,6 +1435,9 @@ def _add_descent_parser(sub):
                    help="one frame every 1/HZ s instead")
     g.add_argument("--selection", choices=SELECTIONS, default=D.selection,
                    help="re-designate by P(safe) or by the thesis's integrated cost (default %(default)s)")
+    g.add_argument("--registration", choices=REGISTRATION_MODES, default=D.registration,
+                   help="register each frame to the fused map before fusing it (auto), or fuse every frame "
+                        "with the navigation pose (none) (default %(default)s)")
     g.add_argument("--site", type=_floats("x,y"), default=None, metavar="x,y",
                    help="nominal site in the DEM's frame, m (default: its centre)")
     g.add_argument("--map-size", type=_num(float, 0), default=None, metavar="M",
@@ -1485,7 +1489,7 @@ def _descent_config(a):
                          lidar=replace(D.lidar, pixels=a.pixels), lander=a.lander, selection=a.selection,
                          frames=frames, rate_hz=a.rate, cell_size_m=a.gsd,
                          map_size_m=D.map_size_m if a.map_size is None else a.map_size,
-                         site_xy_m=a.site)
+                         site_xy_m=a.site, registration=a.registration)
 
 
 def cmd_descent(a) -> int:
@@ -1605,6 +1609,7 @@ def cmd_descent(a) -> int:
              f"{100 * res.terminal.propellant_fraction:.2f} % at {cfg.divert.isp_s:g} s), peak divert acceleration "
              f"{res.terminal.max_divert_accel_mps2:.3g} of {cfg.divert.max_accel_mps2:g} m/s^2; terminal descent "
              f"{res.terminal.duration_s:.0f} s at {res.terminal.rate_mps:g} m/s",
+             _registration_line(res),
              f"frame time median {ft['median_processing_ms']:.0f} ms, max {ft['max_processing_ms']:.0f} ms against a "
              + (f"{period:.0f} ms frame period" if period is not None else "single frame")
              + f" and the {ft['real_time_target_ms']:g} ms target"
@@ -1612,6 +1617,26 @@ def cmd_descent(a) -> int:
              f"wrote {len(rec['files'])} files to {os.path.abspath(a.out)}"]
     _emit("\n".join(lines))
     return code
+
+
+def _registration_line(res) -> str:
+    """The summary's registration line: frames registered or refused, misregistration before/after."""
+    import numpy as np
+
+    later = res.frames[1:]
+    if res.config.registration == "none":
+        return "registration off: every frame fused with the navigation pose"
+    if not later:
+        return "registration: one frame, nothing to register"
+    done = [f for f in later if f.registration == "registered"]
+    refused = [f.registration for f in later if f.registration != "registered"]
+    line = f"registration: {len(done)} of {len(later)} frames registered to the map"
+    if done:
+        line += (f", misregistration RMS median {np.median([f.misregistration_rms_m for f in done]):.3f} m -> "
+                 f"{np.median([f.residual_rms_m for f in done]):.3f} m (truth)")
+    if refused:
+        line += f"; {len(refused)} kept the navigation position ({refused[0]})"
+    return line
 
 
 # ---------------------------------------------------------------- lunarhda view (issue 24)
