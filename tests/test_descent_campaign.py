@@ -10,6 +10,7 @@ centre is one of them); resume and worker counts against a fresh in-process run.
 import json
 import math
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ import pytest
 from lunarhda.descent import (DescentConfig, DivertModel, FlashLidar, NavigationError, lateral_plan,
                               plan_delta_v, plan_peak_accel, reachable, simulate_descent)
 from lunarhda.descentcampaign import (RECORD_KEYS, DescentCampaignConfig, Dispersion, _run_config, mcnemar,
-                                      run_descent_campaign, summarise_descents)
+                                      run_descent, run_descent_campaign, summarise_descents)
 from lunarhda.scenarios import make_scenario
 
 from test_contract import _run, check
@@ -224,6 +225,21 @@ def test_records_identical_for_0_1_2_workers(tiny, tmp_path):
         assert _det(json.load(fh)["runs"]) == _det(r0)
     assert {"campaign.json", "parts", "runs.json", "summary.json", "report.md"} <= set(os.listdir(out))
     assert "McNemar" in open(os.path.join(out, "report.md")).read()
+
+
+def test_records_carry_the_frames_registration(tiny):
+    """Each descent's record says how its later frames were registered to the map and how far
+    the navigation had put them (the simulation's truth), before and after."""
+    _, rows, _ = tiny
+    for r in rows:
+        assert r["registration"] == "auto"
+        n_later = TINY.descent.frames - 1
+        assert 0 <= r["n_frames_registered"] + r["n_frames_height_only"] <= n_later
+        if r["n_frames_registered"]:
+            assert r["misregistration_rms_m"] > 0 and r["residual_rms_m"] is not None
+            assert r["residual_rms_m"] < r["misregistration_rms_m"]
+    off = run_descent(replace(TINY, descent=replace(TINY.descent, registration="none")), 0, 0)
+    assert off["registration"] == "none" and off["n_frames_registered"] == off["n_frames_height_only"] == 0
 
 
 def test_a_killed_campaign_resumes_with_nothing_lost_or_duplicated(tiny, tmp_path, capsys):

@@ -74,6 +74,8 @@ RECORD_KEYS = (
     "position_error_m", "n_unreachable_rejections", "lateral_delta_v_mps", "divert_extra_delta_v_mps",
     "max_divert_accel_mps2", "propellant_fraction", "terminal_s",
     "t_median_frame_ms", "t_max_frame_ms", "frame_period_ms",
+    "registration", "n_frames_registered", "n_frames_height_only", "misregistration_rms_m", "residual_rms_m",
+    "last_disagreement_m",
 )
 
 
@@ -243,6 +245,18 @@ def run_descent(cfg: DescentCampaignConfig, terrain_index: int, run: int, scenar
         "t_median_frame_ms": float(np.median(pm)), "t_max_frame_ms": float(pm.max()),
         "frame_period_ms": 1e3 * dcfg.frame_period_s,
     }
+    # the frames after the first, registered to the map or not (``FrameLog``: from the truth)
+    later = res.frames[1:]
+    med = (lambda v: float(np.nanmedian(v)) if len(v) and np.isfinite(v).any() else None)  # noqa: E731
+    rec.update({
+        "registration": dcfg.registration,
+        "n_frames_registered": sum(1 for f in later if f.registration == "registered"),
+        "n_frames_height_only": sum(1 for f in later if f.registration.startswith("height only")),
+        "misregistration_rms_m": med(np.array([f.misregistration_rms_m for f in later], float)),
+        "residual_rms_m": med(np.array([f.residual_rms_m for f in later], float)),
+        "last_disagreement_m": (float(res.frames[-1].disagreement_m)
+                                if math.isfinite(res.frames[-1].disagreement_m) else None),
+    })
     return {k: rec[k] for k in RECORD_KEYS}
 
 
