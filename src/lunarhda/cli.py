@@ -1719,7 +1719,6 @@ def cmd_stream(a) -> int:
     from .outputs import write_outputs
     from .stream import FrameSkipped, FrameStream
 
-    _check_lander_option(a)
     if a.pose is not None and a.level not in ("auto", "camera-down"):
         raise UsageError(f"--pose gives the level frame; it cannot be combined with --level {a.level}")
     cfg = _hda_config(a, gsd=a.gsd)
