@@ -1970,8 +1970,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "(make demo runs it); a second run only checks", epilog=EPILOG)
     w.add_argument("commands", nargs="*", metavar="COMMAND",
                    help=f"the commands to warm up: {', '.join(WARMUP_COMMANDS)} (default: all)")
-    w.add_argument("--jobs", type=_num(int, 1, lo_open=False), default=min(2, os.cpu_count() or 1),
-                   help="processes that compile at once (default: 2 where there are 2 cores)")
+    w.add_argument("--jobs", type=_num(int, 1, lo_open=False, hi=2, hi_open=False), default=min(2, os.cpu_count() or 1),
+                   help="1 or 2 processes that compile at once (default: 2 where there are 2 cores)")
     _add_common(w)
     w.set_defaults(func=cmd_warmup)
     return p
